@@ -130,13 +130,25 @@ def run_with_recalibration(
         stop = j
         new_cal: CalibrationLike | None = None
         new_force = force
-        for k in range(i, j):
+        live_coverage = recal.coverage if recal.settings.enabled else None
+        k = i
+        while k < j:
+            quiet = recal.quiet_samples(t_arr[k:j])
+            if quiet:  # the decimated monitor ignores these samples: the live state holds over them
+                state_code[k : k + quiet] = STATE_CODES[recal.state]
+                forced[k : k + quiet] = force
+                if live_coverage is not None:
+                    coverage[k : k + quiet] = live_coverage
+                k += quiet
+                if k >= j:
+                    break
             ok = not bool(res.acc_rejected[k - i])
             u = recal.step(float(t_arr[k]), m[k], a[k], dynamics_ok=ok, quat_nb=res.quat[k - i])
             state_code[k] = STATE_CODES[u.state]
             forced[k] = force
             if u.coverage is not None:
                 coverage[k] = u.coverage
+            live_coverage = u.coverage
             events.extend(u.events)
             if u.changed or u.force_mag_rejected != force:
                 stop = k + 1
@@ -145,6 +157,7 @@ def run_with_recalibration(
                     new_cal = u.calibration
                     swaps.append((float(t_arr[k]), u.calibration))
                 break
+            k += 1
         if stop < j:  # the recalibrator changed its output at stop − 1: redo the filter up to there only
             filt.state = snapshot
             res = filt.process(

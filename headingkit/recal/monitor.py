@@ -254,6 +254,17 @@ class DriftMonitor:
         rate = self.settings.monitor_rate_hz
         return self._t_last is None or rate <= 0 or t - self._t_last >= 1.0 / rate - 1e-9
 
+    def first_due(self, t: np.ndarray) -> int:
+        """Index of the first sample of the time array ``t`` (s) that :meth:`due` accepts (``len(t)`` if none).
+
+        The same comparison as :meth:`due`, vectorised, so a caller may skip the samples before it exactly.
+        """
+        rate = self.settings.monitor_rate_hz
+        if self._t_last is None or rate <= 0 or t.size == 0:
+            return 0
+        due = (t - self._t_last) >= 1.0 / rate - 1e-9
+        return int(due.argmax()) if due.any() else int(t.size)
+
     def push(
         self,
         t: float,

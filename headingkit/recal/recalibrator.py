@@ -250,7 +250,8 @@ class Recalibrator:
             self.monitor.heading_enabled = True
         sample = self.monitor.push(t, mag, a, dynamics_ok, q)
         if not self.settings.enabled:
-            self._set_state("drifting" if sample is not None and sample.drifting else "ok", t)
+            if sample is not None:  # between monitored samples the last verdict holds
+                self._set_state("drifting" if sample.drifting else "ok", t)
             return RecalUpdate(self.calibration, False, (), self.state, False, None, sample)
 
         if self.state in ("ok", "drifting", "rolled_back"):
@@ -267,6 +268,22 @@ class Recalibrator:
             self._probe(t, mag, a, dynamics_ok, sample, events)
         changed = self.calibration is not before
         return RecalUpdate(self.calibration, changed, tuple(events), self.state, self.forcing, self.coverage, sample)
+
+    def quiet_samples(self, t: np.ndarray) -> int:
+        """How many leading samples of ``t`` (s) :meth:`step` would pass over without any effect.
+
+        While watching (``ok``, ``drifting``, ``rolled_back``) a sample the monitor's decimation skips changes
+        nothing — no state, calibration, forcing or coverage change and no event — unless the heading hold-off
+        ends at it. Callers may skip those samples (the live state holds over them); 0 in every other state.
+        """
+        if self.state not in ("ok", "drifting", "rolled_back"):
+            return 0
+        n = self.monitor.first_due(t)
+        if self._heading_holdoff is not None and n:
+            ends = t[:n] >= self._heading_holdoff
+            if ends.any():
+                n = int(ends.argmax())
+        return n
 
     @property
     def forcing(self) -> bool:
