@@ -36,11 +36,28 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike
 
-from headingkit.conventions import quat_to_matrix, wrap_pi
-from headingkit.recal.residual import CalibrationLike, SlidingMedian, dip_angle, norm_residual
+from headingkit.conventions import wrap_pi
+from headingkit.recal.residual import CalibrationLike, SlidingMedian
 from headingkit.recal.settings import RecalSettings
 
 _MAD_TO_SIGMA = 1.4826
+_TWO_PI = 2.0 * math.pi
+
+
+def _dip(hx: float, hy: float, hz: float, h_norm: float, ax: float, ay: float, az: float) -> float:
+    """:func:`headingkit.recal.residual.dip_angle` of one sample, on floats (``h_norm`` = ‖h‖)."""
+    a_norm = math.sqrt(ax * ax + ay * ay + az * az)
+    s = -(hx * ax + hy * ay + hz * az) / max(h_norm * a_norm, 1e-12)
+    return math.asin(min(1.0, max(-1.0, s)))
+
+
+def _horizontal(qw: float, qx: float, qy: float, qz: float, hx: float, hy: float, hz: float) -> tuple[float, float]:
+    """North and east components of ``quat_to_matrix(q) @ h`` (q normalised first, as there)."""
+    n = math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
+    w, x, y, z = qw / n, qx / n, qy / n, qz / n
+    r00, r01, r02 = 1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)
+    r10, r11, r12 = 2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)
+    return r00 * hx + r01 * hy + r02 * hz, r10 * hx + r11 * hy + r12 * hz
 
 
 class AngleChannel:
@@ -86,7 +103,7 @@ class AngleChannel:
             self._learn_step(t, value)
             if self.ref is None or self.sigma is None:
                 return float("nan")
-        res = float(wrap_pi(value - self.ref))
+        res = (value - self.ref + math.pi) % _TWO_PI - math.pi  # wrap_pi on a float
         if nominal:
             self._abs.push(t, abs(res))
             if len(self._abs) >= self.settings.min_window_samples:
@@ -282,22 +299,29 @@ class DriftMonitor:
         if (self.settings.norm_needs_dynamics_ok and not dynamics_ok) or not self.due(t):
             return None
         self._t_last = t
+        # Scalar arithmetic on Python floats: for one 3-vector numpy's per-call overhead dominates.
         h = np.asarray(self.calibration.apply(np.asarray(mag_raw, dtype=float)), dtype=float)
-        r = float(norm_residual(h, self.calibration.field_strength))
-        nominal = self.cusum == 0.0 and not any(math.isfinite(v) and v > 1.0 for v in (self.level, self.short_level))
+        hx, hy, hz = h.tolist()
+        strength = float(self.calibration.field_strength)
+        h_norm = math.sqrt(hx * hx + hy * hy + hz * hz)
+        r = h_norm / strength - 1.0
+        level, short = self.level, self.short_level
+        nominal = self.cusum == 0.0 and not (1.0 < level < math.inf or 1.0 < short < math.inf)  # finite and > 1
         x = abs(r) / self.threshold_norm
-        dip_res = heading_res = float("nan")
-        if self.settings.use_dip and dynamics_ok and acc is not None and np.all(np.isfinite(acc)):
-            dip_res = self.dip.residual(t, float(dip_angle(h, acc)), nominal)
-            theta = self.dip.threshold
-            if theta is not None and math.isfinite(dip_res):
-                x = max(x, abs(dip_res) / theta)
+        dip_res = heading_res = math.nan
+        if self.settings.use_dip and dynamics_ok and acc is not None:
+            ax, ay, az = np.asarray(acc, dtype=float).tolist()
+            if math.isfinite(ax) and math.isfinite(ay) and math.isfinite(az):
+                dip_res = self.dip.residual(t, _dip(hx, hy, hz, h_norm, ax, ay, az), nominal)
+                theta = self.dip.threshold
+                if theta is not None and math.isfinite(dip_res):
+                    x = max(x, abs(dip_res) / theta)
         if self.heading_enabled and self.settings.use_heading and quat_nb is not None:
-            q = np.asarray(quat_nb, dtype=float)
-            if np.all(np.isfinite(q)):
-                h_n = quat_to_matrix(q) @ h
-                if math.hypot(h_n[0], h_n[1]) > 0.05 * float(self.calibration.field_strength):
-                    heading_res = self.heading.residual(t, math.atan2(h_n[1], h_n[0]), nominal)
+            qw, qx, qy, qz = np.asarray(quat_nb, dtype=float).tolist()
+            if math.isfinite(qw) and math.isfinite(qx) and math.isfinite(qy) and math.isfinite(qz):
+                hn_x, hn_y = _horizontal(qw, qx, qy, qz, hx, hy, hz)
+                if math.hypot(hn_x, hn_y) > 0.05 * strength:
+                    heading_res = self.heading.residual(t, math.atan2(hn_y, hn_x), nominal)
                     theta = self.heading.threshold
                     if theta is not None and math.isfinite(heading_res):
                         x = max(x, abs(heading_res) / theta)
@@ -310,7 +334,9 @@ class DriftMonitor:
         if len(self._level) >= self.settings.min_window_samples:
             self.level = self._level.median()
             both = min(self.level, self.short_level)
-            self.cusum = max(0.0, self.cusum + dt * float(np.clip(both - 1.0, -1.0, 1.0)))
+            excess = both - 1.0
+            excess = math.nan if math.isnan(excess) else min(1.0, max(-1.0, excess))  # np.clip semantics
+            self.cusum = max(0.0, self.cusum + dt * excess)
         else:
             self.level = float("nan")
         triggered = self.cusum >= self.settings.persist_s
