@@ -25,6 +25,16 @@ from filterpy.kalman import ExtendedKalmanFilter
 
 from headingkit.conventions import FloatArray
 
+try:  # numpy's own inverse gufunc (what ``np.linalg.inv`` calls) without its per-call ``errstate`` wrapper
+    from numpy.linalg import _umath_linalg
+
+    def _inv(a: FloatArray) -> FloatArray:
+        """``np.linalg.inv`` of a symmetric positive definite innovation covariance (same LAPACK routine)."""
+        return _umath_linalg.inv(a, signature="d->d")  # type: ignore[no-any-return]
+
+except (ImportError, AttributeError):  # pragma: no cover - another numpy layout
+    _inv = np.linalg.inv
+
 DIM_X = 8
 N_REPORTED = 6  # states whose variances are reported per sample (attitude and gyro bias)
 _NOTHING_FROZEN = np.zeros(DIM_X, dtype=bool)
@@ -37,6 +47,13 @@ class ErrorStateEKF(ExtendedKalmanFilter):  # type: ignore[misc]
     def __init__(self) -> None:
         super().__init__(dim_x=DIM_X, dim_z=1)
         self._eye = np.eye(DIM_X)
+        self._q = np.zeros((DIM_X, DIM_X))
+        self._diag_q = self._q.reshape(-1)[:: DIM_X + 1]  # view of its diagonal (the rest stays zero)
+
+    def set_process_noise(self, q_att: float, q_bias: float, q_acc: float) -> None:
+        """``Q = diag(q_att I₃, q_bias I₃, q_acc I₂)``, written into filterpy's ``Q`` in place."""
+        self._diag_q[:] = (q_att, q_att, q_att, q_bias, q_bias, q_bias, q_acc, q_acc)
+        self.Q = self._q
 
     def update_linear(self, innovation: FloatArray, h: FloatArray, r: FloatArray) -> None:
         """The standard EKF update of a linearised measurement given as its innovation ``z − h(x̂)``.
@@ -61,13 +78,27 @@ class ErrorStateEKF(ExtendedKalmanFilter):  # type: ignore[misc]
         p = self.P
         pht = p @ h.T
         s = h @ pht + r
-        k = pht / s[0, 0] if s.shape[0] == 1 else pht @ np.linalg.inv(s)
+        k = pht / s[0, 0] if s.shape[0] == 1 else pht @ _inv(s)
         if frozen.any():
             k[frozen, :] = 0.0
         self.x = self.x + k @ innovation
         i_kh = self._eye - k @ h
         self.P = i_kh @ p @ i_kh.T + k @ r @ k.T
         self.S, self.K, self.y = s, k, innovation
+
+    def update_scalar(self, innovation: float, h: FloatArray, var: float, frozen: FloatArray) -> None:
+        """:meth:`update_constrained` of one measurement (``h`` (1, DIM_X), variance ``var``), without the (1,)
+        and (1, 1) arrays: the same products and sums, so the same numbers."""
+        p = self.P
+        pht = p @ h.T
+        s = float((h @ pht)[0, 0]) + var
+        k = pht / s
+        k[frozen, :] = 0.0
+        col = k[:, 0]
+        self.x = self.x + col * innovation
+        i_kh = self._eye - np.outer(col, h[0])
+        self.P = i_kh @ p @ i_kh.T + np.outer(col * var, col)
+        self.S, self.K, self.y = np.array([[s]]), k, np.array([innovation])
 
 
 def _jacobian(_x: FloatArray, h: FloatArray) -> FloatArray:

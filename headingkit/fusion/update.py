@@ -34,6 +34,13 @@ from headingkit.fusion.settings import FusionSettings
 _FROZEN_TILT = np.array([True, True, False, False, False, False, True, True])
 _FROZEN_ACC_BIAS = np.array([False, False, False, False, False, False, True, True])
 _NOTHING = np.zeros(8, dtype=bool)
+# Measurement rows that do not depend on the data (read-only: shared by every update).
+_H_ACC = np.array([[1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0], [0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]])
+_H_REST = np.array([[0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0], [0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0],
+                    [0.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0]])  # fmt: skip
+_H_ACC_REST = np.vstack([_H_ACC, _H_REST])
+for _h in (_H_ACC, _H_REST, _H_ACC_REST):
+    _h.flags.writeable = False
 _TWO_PI = 2.0 * math.pi
 
 
@@ -192,13 +199,11 @@ def update_block(
 
     # ---- covariance predict (filterpy): F = [[I, −G], [0, I]]
     t_int, gap = sums[pi.DT], sums[pi.GAP]
-    f = kf.F
-    f[0:3, 3:6] = g
-    np.negative(f[0:3, 3:6], out=f[0:3, 3:6])
+    kf.F[0:3, 3:6] = [[-g[0][0], -g[0][1], -g[0][2]], [-g[1][0], -g[1][1], -g[1][2]], [-g[2][0], -g[2][1], -g[2][2]]]
     q_att = c.gyro_var * t_int + c.scale_var * sums[pi.W2DT] + c.gap_var_rate * gap * gap
     q_bias = c.bias_walk_var * (t_int + gap)
     q_acc = c.acc_bias_walk_var * (t_int + gap) if c.acc_bias_var > 0.0 else 0.0
-    kf.Q = np.diag([q_att, q_att, q_att, q_bias, q_bias, q_bias, q_acc, q_acc])
+    kf.set_process_noise(q_att, q_bias, q_acc)
     kf.predict()
     if gap > 0.0:
         _cap_attitude_variance(kf)
@@ -232,7 +237,7 @@ def update_block(
     rest_time = rest_time + t_int if block_rest else 0.0
     at_rest = block_rest and rest_time >= c.rest_min
 
-    rows: list[list[float]] = []
+    rows: list[list[float]] | None = []  # None: the constant acc rows _H_ACC
     z: list[float] = []
     r_diag: list[float] = []
     acc_rejected = True
@@ -286,7 +291,7 @@ def update_block(
                 acc_rows = [[1.0, 0.0, 0.0, 0.0, 0.0, 0.0, -jl[5] / fn, -jl[6] / fn],
                             [0.0, 1.0, 0.0, 0.0, 0.0, 0.0, jl[3] / fn, jl[4] / fn]]  # fmt: skip
             else:
-                acc_rows = [[1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0], [0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]]
+                acc_rows = None
             if dev <= c.acc_gate and rate <= c.manoeuvre:
                 base = c.acc_rest_var if at_rest else (c.acc_speed_var if compensated else c.acc_var)
                 var = base * (1.0 + (dev / c.acc_scale) ** 2)
@@ -319,19 +324,17 @@ def update_block(
                         ref.acc_chi2_time, accept = 0.0, True
                 if accept:
                     acc_rejected = False
-                    rows += acc_rows
+                    rows = acc_rows
                     z += [y0, y1]
                     r_diag += [var, var]
     if at_rest:
         var_rest = c.gyro_var / max(t_int, 1e-6) + c.bias_walk_var
-        rows += [[0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0], [0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0],
-                 [0.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0]]  # fmt: skip
         z += [wx - bx, wy - by, wz - bz]
         r_diag += [var_rest, var_rest, var_rest]
-    if rows:
+    if z:
         # Without the vehicle acceleration removed the accelerometer bias is not learned (its gain is held at 0).
         frozen = _FROZEN_ACC_BIAS if not compensated and c.acc_bias_var > 0.0 else _NOTHING
-        kf.update_constrained(np.array(z), np.array(rows), np.diag(r_diag), frozen)
+        kf.update_constrained(np.array(z), _measurement_rows(rows, at_rest), np.diag(r_diag), frozen)
 
     # ---- magnetometer: gates on |B| and dip, χ² gate, heading-only update
     mag_rejected, mag_innov, mag_norm, mag_dip = True, math.nan, math.nan, math.nan
@@ -373,7 +376,7 @@ def update_block(
             if accept:
                 mag_rejected = False
                 h_row = np.array([[-tan_i, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0]])
-                kf.update_constrained(np.array([mag_innov]), h_row, np.array([[var]]), _FROZEN_TILT)
+                kf.update_scalar(mag_innov, h_row, var, _FROZEN_TILT)
                 alpha = min(1.0, t_int / c.ref_tau)
                 ref.norm += alpha * (mag_norm - ref.norm)
                 ref.dip += alpha * (mag_dip - ref.dip)
@@ -382,10 +385,10 @@ def update_block(
 
     # ---- inject the error state into the nominal state
     x = kf.x
-    dq = qexp(float(x[0]), float(x[1]), float(x[2]))
+    x0, x1, x2, x3, x4, x5, da_x, da_y = x.tolist()
+    dq = qexp(x0, x1, x2)
     q_new = qnormalize(qmul(dq, q_end))
-    bias = [bx + float(x[3]), by + float(x[4]), bz + float(x[5])]
-    da_x, da_y = float(x[6]), float(x[7])
+    bias = [bx + x3, by + x4, bz + x5]
     if da_x or da_y:
         acc_bias[0] += da_x
         acc_bias[1] += da_y
@@ -394,7 +397,7 @@ def update_block(
             acc_lp[0] -= acc_lp[3] * da_x + acc_lp[4] * da_y
             acc_lp[1] -= acc_lp[5] * da_x + acc_lp[6] * da_y
             acc_lp[2] -= acc_lp[7] * da_x + acc_lp[8] * da_y
-    if acc_lp and (x[0] or x[1] or x[2]):
+    if acc_lp and (x0 or x1 or x2):
         # The low-passed vectors were expressed with the old attitude: they move with the correction.
         rc = rotmat(dq)
         for k in (0, 3, 4):  # the force and the two columns of J (row-major 3×2: stride 2)
@@ -408,6 +411,16 @@ def update_block(
     kf.P = 0.5 * (p + p.T)
     outcome = BlockOutcome(mag_rejected, acc_rejected, at_rest, acc_innov, mag_innov, mag_norm, mag_dip)
     return q_new, bias, rest_time, outcome
+
+
+def _measurement_rows(rows: list[list[float]] | None, at_rest: bool) -> FloatArray:
+    """H of the accelerometer / rest update: ``rows`` are the accelerometer rows (None: the constant ones, []: no
+    accelerometer rows), followed by the three rest rows when ``at_rest``."""
+    if rows is None:
+        return _H_ACC_REST if at_rest else _H_ACC
+    if not rows:
+        return _H_REST
+    return np.vstack([np.array(rows), _H_REST]) if at_rest else np.array(rows)
 
 
 def _track_candidate(ref: UpdateMemory, c: Coefficients, norm: float, dip: float, t_int: float) -> None:
