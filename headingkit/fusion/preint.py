@@ -37,8 +37,20 @@ N_FEATURES = 46
 IDENTITY = np.array([1.0, 0.0, 0.0, 0.0])
 
 
+# qmul_v as 16 signed products summed left to right in the order of the written formula (row c of the output
+# quaternion = Σ_t _QM_SIGN[c, t] · p[_QM_P[c, t]] · q[_QM_Q[c, t]]): the same roundings, fewer numpy calls.
+_QM_P = np.array([[0, 1, 2, 3]] * 4)
+_QM_Q = np.array([[0, 1, 2, 3], [1, 0, 3, 2], [2, 3, 0, 1], [3, 2, 1, 0]])
+_QM_SIGN = np.array([[1.0, -1.0, -1.0, -1.0], [1.0, 1.0, 1.0, -1.0], [1.0, -1.0, 1.0, 1.0], [1.0, 1.0, -1.0, 1.0]])
+_QM_SMALL = 128  # below this many quaternions the gathered form is faster (fewer calls), above it the plain one
+
+
 def qmul_v(p: FloatArray, q: FloatArray) -> FloatArray:
-    """Elementwise Hamilton product of (n, 4) arrays."""
+    """Elementwise Hamilton product of (n, 4) arrays (bit-identical whichever of the two forms runs)."""
+    if p.ndim == 2 and p.shape == q.shape and p.shape[0] <= _QM_SMALL:
+        t = p[:, _QM_P] * q[:, _QM_Q]
+        t *= _QM_SIGN
+        return ((t[..., 0] + t[..., 1]) + t[..., 2]) + t[..., 3]  # type: ignore[no-any-return]
     pw, px, py, pz = p[..., 0], p[..., 1], p[..., 2], p[..., 3]
     qw, qx, qy, qz = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
     out = np.empty(np.broadcast_shapes(p.shape, q.shape))
