@@ -287,14 +287,15 @@ class HeadingFilter:
             speed=None if speed is None else speed[idx],
         )
         n_rows = pre.row_sums.shape[0]
-        row_q = np.empty((n_rows, 4))
-        row_b = np.empty((n_rows, 3))
-        row_p = np.empty((n_rows, N_REPORTED))
-        row_flags = np.empty((n_rows, 3), bool)
-        row_innov = np.full((n_rows, 5), np.nan)  # acc x, acc y, mag, |B|, dip
-        row_q[0], row_b[0], row_p[0] = st.quat, st.bias, np.diag(st.covariance)[:N_REPORTED]
         lo = st.last_outcome
-        row_flags[0] = (lo.mag_rejected, lo.acc_rejected, lo.at_rest)
+        # Per-row results collected as Python lists and converted once (a numpy row assignment per block costs
+        # more than the conversion of the whole list).
+        list_q: list[Any] = [st.quat]
+        list_b: list[Any] = [st.bias]
+        list_p: list[Any] = [np.diag(st.covariance)[:N_REPORTED].tolist()]
+        list_flags: list[Any] = [(lo.mag_rejected, lo.acc_rejected, lo.at_rest)]
+        nan5 = (math.nan,) * 5
+        list_innov: list[Any] = [nan5]  # acc x, acc y, mag, |B|, dip
 
         kf = self._kf
         kf.x = np.zeros(DIM_X)
@@ -307,9 +308,16 @@ class HeadingFilter:
             q, bias, rest_time, lo = update_block(
                 kf, c, q, bias, ref, rest_time, st.acc_lowpass, st.acc_bias, sums_all[r], tuple(prefix_all[r]), False
             )
-            row_q[r + 1], row_b[r + 1], row_p[r + 1] = q, bias, np.diag(kf.P)[:N_REPORTED]
-            row_flags[r + 1] = (lo.mag_rejected, lo.acc_rejected, lo.at_rest)
-            row_innov[r + 1] = (*lo.acc_innovation, lo.mag_innovation, lo.mag_norm, lo.mag_dip)
+            list_q.append(q)
+            list_b.append(bias)
+            list_p.append(kf.P.diagonal()[:N_REPORTED].tolist())
+            list_flags.append((lo.mag_rejected, lo.acc_rejected, lo.at_rest))
+            list_innov.append((*lo.acc_innovation, lo.mag_innovation, lo.mag_norm, lo.mag_dip))
+        row_q = np.array(list_q, dtype=float)
+        row_b = np.array(list_b, dtype=float)
+        row_p = np.array(list_p, dtype=float)
+        row_flags = np.array(list_flags, dtype=bool)
+        row_innov = np.array(list_innov, dtype=float)
         st.quat, st.bias, st.rest_time, st.last_outcome = q, bias, rest_time, lo
         st.covariance = kf.P.copy()
         st.carry = carry

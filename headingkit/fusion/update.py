@@ -42,6 +42,7 @@ _H_ACC_REST = np.vstack([_H_ACC, _H_REST])
 for _h in (_H_ACC, _H_REST, _H_ACC_REST):
     _h.flags.writeable = False
 _TWO_PI = 2.0 * math.pi
+_GYR0 = pi.GYR.start
 
 
 @dataclass(frozen=True, slots=True)
@@ -191,15 +192,21 @@ def update_block(
     """
     # ---- nominal propagation: q_end = Exp(−R_s A b) ⊗ q_s ⊗ P
     rs = rotmat(q)
-    a = sums[pi.A_MAT]
-    g = [[rs[3 * i] * a[j] + rs[3 * i + 1] * a[3 + j] + rs[3 * i + 2] * a[6 + j] for j in range(3)] for i in range(3)]
+    r0, r1, r2, r3, r4, r5, r6, r7, r8 = rs
+    a0, a1, a2, a3, a4, a5, a6, a7, a8 = sums[pi.A_MAT]
+    g0 = [r0 * a0 + r1 * a3 + r2 * a6, r0 * a1 + r1 * a4 + r2 * a7, r0 * a2 + r1 * a5 + r2 * a8]
+    g1 = [r3 * a0 + r4 * a3 + r5 * a6, r3 * a1 + r4 * a4 + r5 * a7, r3 * a2 + r4 * a5 + r5 * a8]
+    g2 = [r6 * a0 + r7 * a3 + r8 * a6, r6 * a1 + r7 * a4 + r8 * a7, r6 * a2 + r7 * a5 + r8 * a8]
+    g = [g0, g1, g2]  # G = R_s A (row-major rows)
     bx, by, bz = bias
-    gb = [row[0] * bx + row[1] * by + row[2] * bz for row in g]
-    q_end = qnormalize(qmul(qexp(-gb[0], -gb[1], -gb[2]), qmul(q, prefix)))
+    gb0 = g0[0] * bx + g0[1] * by + g0[2] * bz
+    gb1 = g1[0] * bx + g1[1] * by + g1[2] * bz
+    gb2 = g2[0] * bx + g2[1] * by + g2[2] * bz
+    q_end = qnormalize(qmul(qexp(-gb0, -gb1, -gb2), qmul(q, prefix)))
 
     # ---- covariance predict (filterpy): F = [[I, −G], [0, I]]
     t_int, gap = sums[pi.DT], sums[pi.GAP]
-    kf.F[0:3, 3:6] = [[-g[0][0], -g[0][1], -g[0][2]], [-g[1][0], -g[1][1], -g[1][2]], [-g[2][0], -g[2][1], -g[2][2]]]
+    kf.F[0:3, 3:6] = [[-g0[0], -g0[1], -g0[2]], [-g1[0], -g1[1], -g1[2]], [-g2[0], -g2[1], -g2[2]]]
     q_att = c.gyro_var * t_int + c.scale_var * sums[pi.W2DT] + c.gap_var_rate * gap * gap
     q_bias = c.bias_walk_var * (t_int + gap)
     q_acc = c.acc_bias_walk_var * (t_int + gap) if c.acc_bias_var > 0.0 else 0.0
@@ -212,7 +219,7 @@ def update_block(
     n_g, n_a, n_m = sums[pi.GYR_N], sums[pi.ACC_N], sums[pi.MAG_N]
     n_v = sums[pi.SPEED_N]
     v_mean = sums[pi.SPEED_SUM] / n_v if n_v > 0.0 else math.nan
-    wx, wy, wz = (v / n_g for v in sums[pi.GYR])
+    wx, wy, wz = sums[_GYR0] / n_g, sums[_GYR0 + 1] / n_g, sums[_GYR0 + 2] / n_g
     rate = math.sqrt((wx - bx) ** 2 + (wy - by) ** 2 + (wz - bz) ** 2)
     block_rest = False
     if n_g >= 3 and n_a >= 3:
