@@ -79,8 +79,8 @@ class ErrorStateEKF(ExtendedKalmanFilter):  # type: ignore[misc]
         pht = p @ h.T
         s = h @ pht + r
         k = pht / s[0, 0] if s.shape[0] == 1 else pht @ _inv(s)
-        if frozen.any():
-            k[frozen, :] = 0.0
+        for part in _runs(frozen):
+            k[part] = 0.0
         self.x = self.x + k @ innovation
         i_kh = self._eye - k @ h
         self.P = i_kh @ p @ i_kh.T + k @ r @ k.T
@@ -93,12 +93,28 @@ class ErrorStateEKF(ExtendedKalmanFilter):  # type: ignore[misc]
         pht = p @ h.T
         s = float((h @ pht)[0, 0]) + var
         k = pht / s
-        k[frozen, :] = 0.0
+        for part in _runs(frozen):
+            k[part] = 0.0
         col = k[:, 0]
         self.x = self.x + col * innovation
-        i_kh = self._eye - np.outer(col, h[0])
-        self.P = i_kh @ p @ i_kh.T + np.outer(col * var, col)
+        i_kh = self._eye - k * h  # outer product k hᵀ
+        self.P = i_kh @ p @ i_kh.T + (k * var) * col
         self.S, self.K, self.y = np.array([[s]]), k, np.array([innovation])
+
+
+_RUNS: dict[bytes, tuple[slice, ...]] = {}
+
+
+def _runs(mask: FloatArray) -> tuple[slice, ...]:
+    """The True runs of a (DIM_X,) bool mask as slices (cached): slice assignment is cheaper than a mask."""
+    key = mask.tobytes()
+    runs = _RUNS.get(key)
+    if runs is None:
+        idx = [i for i, v in enumerate(mask.tolist()) if v]
+        starts = [i for i in idx if i - 1 not in idx]
+        runs = tuple(slice(a, next(j for j in range(a, DIM_X + 1) if j not in idx)) for a in starts)
+        _RUNS[key] = runs
+    return runs
 
 
 def _jacobian(_x: FloatArray, h: FloatArray) -> FloatArray:
