@@ -14,8 +14,8 @@ from filterpy.kalman import ExtendedKalmanFilter
 from vqf import offlineVQF
 
 from headingkit.conventions import R_FRD_FLU
-from headingkit.fusion import FusionSettings, estimate
-from headingkit.simulation import simulate
+from headingkit.fusion import FusionSettings, HeadingFilter, estimate
+from headingkit.simulation import SimulatedDrive, simulate
 
 
 def bare_filterpy_rate(n: int) -> float:
@@ -33,6 +33,20 @@ def bare_filterpy_rate(n: int) -> float:
         kf.predict()
         kf.update(z, lambda _x: h, lambda _x: zeros, R=r)
         kf.x[:] = 0.0
+    return n / (time.perf_counter() - start)
+
+
+def piecewise_rate(
+    drive: SimulatedDrive, mag: np.ndarray, settings: FusionSettings, piece: int, n_max: int = 120_000
+) -> float:
+    """Samples/s of ``HeadingFilter.process`` fed in ``piece``-sample calls (with wheel speed), as the pipeline does:
+    shows the fixed cost per call (preintegration grid, per-sample outputs) next to the per-update cost."""
+    n = min(drive.t.shape[0], n_max)
+    filt = HeadingFilter(settings)
+    start = time.perf_counter()
+    for i in range(0, n, piece):
+        sl = slice(i, min(n, i + piece))
+        filt.process(drive.t[sl], drive.gyr[sl], drive.acc[sl], mag[sl], speed_mps=drive.speed_mps[sl])
     return n / (time.perf_counter() - start)
 
 
@@ -68,6 +82,8 @@ def main() -> None:
     offlineVQF(*flu, 1.0 / rate_hz)
     vq = n / (time.perf_counter() - start)
 
+    pieces = {piece: piecewise_rate(drive, mag, settings, piece) for piece in (200, 2000)}
+
     n_bare = min(n, 20_000)
     bare = bare_filterpy_rate(n_bare)
 
@@ -77,6 +93,8 @@ def main() -> None:
     rmse_v = float(np.sqrt(np.mean(err_v**2)))
     print(f"{'headingkit estimate with wheel speed':40s} {hk_v:12,.0f} samples/s   heading RMSE {rmse_v:.2f}° (speed)")
     print(f"{'  same, per CPU second of this process':40s} {hk_v_cpu:12,.0f} samples/s")
+    for piece, rate in pieces.items():
+        print(f"{f'HeadingFilter.process, {piece}-sample calls':40s} {rate:12,.0f} samples/s   (with wheel speed)")
     print(f"{'vqf.offlineVQF (C++)':40s} {vq:12,.0f} samples/s")
     print(f"{'bare filterpy predict+update per sample':40s} {bare:12,.0f} samples/s   (timed on {n_bare} samples)")
     print(f"one hour of 200 Hz data: headingkit {720_000 / hk:.1f} s, offlineVQF {720_000 / vq:.2f} s")

@@ -213,17 +213,18 @@ class HeadingFilter:
         valid = np.isfinite(t_arr) & np.isfinite(g).all(axis=1)
         with np.errstate(invalid="ignore"):
             m = self._calibrate(m_raw)
-            acc_ok = valid & np.isfinite(a).all(axis=1) & (pi.norm3_v(np.nan_to_num(a)) > 0.0)
+            a_clean, m_clean = np.nan_to_num(a), np.nan_to_num(m)  # computed once, also used by _run
+            acc_ok = valid & np.isfinite(a).all(axis=1) & (pi.norm3_v(a_clean) > 0.0)
             mag_ok = valid & np.isfinite(m).all(axis=1) & ~hint
             mag_ok &= ~(np.abs(np.nan_to_num(m_raw)) >= 0.999 * s.mag_range).any(axis=1)
-            mag_ok &= pi.norm3_v(np.nan_to_num(m)) >= s.mag_min_norm
+            mag_ok &= pi.norm3_v(m_clean) >= s.mag_min_norm
         out = {name: np.full((n, *shape), fill) for name, (shape, fill) in FIELDS.items()}
         out["t"][:] = t_arr
 
         idx = np.flatnonzero(valid)
         first_is_init = False
         if not st.initialized and idx.size:
-            a_norm = pi.norm3_v(np.nan_to_num(a[idx]))
+            a_norm = pi.norm3_v(a_clean[idx])
             plausible = acc_ok[idx] & mag_ok[idx] & (np.abs(a_norm - STANDARD_GRAVITY) < 0.5 * STANDARD_GRAVITY)
             hits = np.flatnonzero(plausible)
             if hits.size == 0:
@@ -235,7 +236,7 @@ class HeadingFilter:
                 first_is_init = True
         prev_last = st.last_output
         if idx.size:
-            self._run(idx, t_arr, g, a, m, acc_ok, mag_ok, hint, out, first_is_init, speed)
+            self._run(idx, t_arr, g, a_clean, m_clean, acc_ok, mag_ok, hint, out, first_is_init, speed)
         self._fill_skipped(out, idx, prev_last)
         return HeadingResult.from_arrays(out, self.declination_rad)
 
@@ -274,8 +275,8 @@ class HeadingFilter:
         pre, carry = pi.preintegrate(
             t[idx],
             g[idx],
-            np.nan_to_num(a[idx]),
-            np.nan_to_num(m[idx]),
+            a[idx],
+            m[idx],
             acc_ok[idx],
             mag_ok[idx],
             hint[idx],
