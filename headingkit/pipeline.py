@@ -33,7 +33,7 @@ from headingkit.fusion.wmm import EarthField, decimal_year, earth_field
 from headingkit.recal.batch import RecalRun, run_with_recalibration
 from headingkit.recal.recalibrator import STATES, Recalibrator
 from headingkit.recording.encoding import stamp
-from headingkit.recording.messages import calibration_event, frame_transform
+from headingkit.recording.messages import calibration_event, frame_transform_columns
 
 #: Samples per filter call inside a block (performance only; results do not depend on it).
 FILTER_CHUNK = 512
@@ -335,47 +335,39 @@ class Pipeline:
     ) -> None:
         rec = self.recorder
         h = out.heading
-        t_ns = np.rint(t * 1e9).astype(np.int64).tolist()
-        gl, al, ml = gyr.tolist(), acc.tolist(), mag.tolist()
-        mc = out.mag_calibrated.tolist()
-        norms = np.linalg.norm(out.mag_calibrated, axis=1).tolist()
-        quat = h.quat.tolist()
-        bias = h.gyro_bias.tolist()
-        cov = h.covariance_diag.tolist()
-        hd, thd, sig = h.heading_deg.tolist(), h.true_heading_deg.tolist(), h.heading_sigma_deg.tolist()
-        roll, pitch = h.roll_deg.tolist(), h.pitch_deg.tolist()
-        magrej, accrej, rest = h.mag_rejected.tolist(), h.acc_rejected.tolist(), h.at_rest.tolist()
-        acc_inn, mag_inn = h.acc_innovation.tolist(), h.mag_innovation.tolist()
-        speeds = [None] * len(t_ns) if speed_mps is None else np.asarray(speed_mps, dtype=float).tolist()
-        for i, tn in enumerate(t_ns):
-            ts = stamp(tn)
-            imu: dict[str, Any] = {"timestamp": ts, "acc": al[i], "gyr": gl[i], "mag": ml[i]}
-            if speeds[i] is not None and speeds[i] == speeds[i]:
-                imu["speed_mps"] = speeds[i]
-            rec.write_many(
-                tn,
-                {
-                    "/imu/raw": imu,
-                    "/mag/calibrated": {"timestamp": ts, "mag": mc[i], "norm": norms[i]},
-                    "/heading": {
-                        "timestamp": ts,
-                        "heading_deg": hd[i],
-                        "true_heading_deg": thd[i],
-                        "heading_sigma_deg": sig[i],
-                        "roll_deg": roll[i],
-                        "pitch_deg": pitch[i],
-                        "flags": {"mag_rejected": magrej[i], "acc_rejected": accrej[i], "at_rest": rest[i]},
-                    },
-                    "/ekf/state": {
-                        "timestamp": ts,
-                        "quat": quat[i],
-                        "gyro_bias": bias[i],
-                        "covariance_diag": cov[i],
-                        "innovations": {"acc": _finite_list(acc_inn[i]), "mag_heading": _finite(mag_inn[i])},
-                    },
-                    "/tf": frame_transform(tn, quat[i]),
-                },
-            )
+        t_ns = np.rint(t * 1e9).astype(np.int64)
+        imu = {"acc": acc, "gyr": gyr, "mag": mag}
+        if speed_mps is not None:
+            imu["speed_mps"] = speed_mps
+        rec.write_block("/imu/raw", t_ns, imu)
+        mc = out.mag_calibrated
+        rec.write_block("/mag/calibrated", t_ns, {"mag": mc, "norm": np.sqrt(np.einsum("ij,ij->i", mc, mc))})
+        rec.write_block(
+            "/heading",
+            t_ns,
+            {
+                "heading_deg": h.heading_deg,
+                "true_heading_deg": h.true_heading_deg,
+                "heading_sigma_deg": h.heading_sigma_deg,
+                "roll_deg": h.roll_deg,
+                "pitch_deg": h.pitch_deg,
+                "flags.mag_rejected": h.mag_rejected,
+                "flags.acc_rejected": h.acc_rejected,
+                "flags.at_rest": h.at_rest,
+            },
+        )
+        rec.write_block(
+            "/ekf/state",
+            t_ns,
+            {
+                "quat": h.quat,
+                "gyro_bias": h.gyro_bias,
+                "covariance_diag": h.covariance_diag,
+                "innovations.acc": h.acc_innovation,
+                "innovations.mag_heading": h.mag_innovation,
+            },
+        )
+        rec.write_block("/tf", t_ns, frame_transform_columns(h.quat))
         self._record_recal(t, out, run)
 
     def _record_recal(self, t: FloatArray, out: BlockOutput, run: RecalRun) -> None:
@@ -398,14 +390,6 @@ class Pipeline:
         msg: dict[str, Any] = {"timestamp": stamp(tn), "state": self._recalibrator.state}
         msg.update({k: v for k, v in stats.items() if not (isinstance(v, float) and math.isnan(v))})
         self.recorder.write("/calibration/residual", tn, msg)
-
-
-def _finite(value: float) -> float:
-    return value if math.isfinite(value) else 0.0
-
-
-def _finite_list(values: list[float]) -> list[float]:
-    return [v if math.isfinite(v) else 0.0 for v in values]
 
 
 def _event_message(t_ns: int, event: dict[str, Any]) -> dict[str, Any]:

@@ -16,9 +16,8 @@ from typing import Any
 import numpy as np
 
 from headingkit.canbus import CanSource, HeadingPublisher
-from headingkit.canbus.records import frame_to_record
+from headingkit.canbus.records import frames_to_columns
 from headingkit.pipeline import BlockOutput, Pipeline
-from headingkit.recording.encoding import stamp
 from headingkit.simulation import SimulatedDrive
 
 
@@ -54,31 +53,24 @@ class TruthWriter:
     def write(self, recorder: Any, t: np.ndarray) -> None:
         d = self.drive
         k = np.clip(np.rint((t - self.t0) * d.rate_hz).astype(np.int64), 0, len(d.t) - 1)
-        quat, hd, thd = d.quat_nb[k].tolist(), d.heading_deg[k].tolist(), d.true_heading_deg[k].tolist()
-        roll, pitch, speed = d.roll_deg[k].tolist(), d.pitch_deg[k].tolist(), d.speed_mps[k].tolist()
-        bias, hard, dist = d.gyro_bias[k].tolist(), d.hard_iron[k].tolist(), d.mag_disturbed[k].tolist()
-        for i, tn in enumerate(np.rint(t * 1e9).astype(np.int64).tolist()):
-            ts = stamp(tn)
-            recorder.write_many(
-                tn,
-                {
-                    "/truth/pose": {
-                        "timestamp": ts,
-                        "quat": quat[i],
-                        "heading_deg": hd[i],
-                        "true_heading_deg": thd[i],
-                        "roll_deg": roll[i],
-                        "pitch_deg": pitch[i],
-                        "speed_mps": speed[i],
-                    },
-                    "/truth/sensor": {
-                        "timestamp": ts,
-                        "gyro_bias": bias[i],
-                        "hard_iron": hard[i],
-                        "mag_disturbed": dist[i],
-                    },
-                },
-            )
+        t_ns = np.rint(t * 1e9).astype(np.int64)
+        recorder.write_block(
+            "/truth/pose",
+            t_ns,
+            {
+                "quat": d.quat_nb[k],
+                "heading_deg": d.heading_deg[k],
+                "true_heading_deg": d.true_heading_deg[k],
+                "roll_deg": d.roll_deg[k],
+                "pitch_deg": d.pitch_deg[k],
+                "speed_mps": d.speed_mps[k],
+            },
+        )
+        recorder.write_block(
+            "/truth/sensor",
+            t_ns,
+            {"gyro_bias": d.gyro_bias[k], "hard_iron": d.hard_iron[k], "mag_disturbed": d.mag_disturbed[k]},
+        )
 
 
 def run_session(
@@ -108,11 +100,9 @@ def run_session(
             if can_logger is not None:
                 for msg in frames:
                     can_logger.on_message_received(msg)
-            if recorder is not None:
-                for msg in frames:
-                    tn, record = frame_to_record(msg)
-                    recorder.write("/can/rx", max(0, tn), record)
-                    summary.frames += 1
+            if recorder is not None and frames:
+                recorder.write_block("/can/rx", *frames_to_columns(frames))
+                summary.frames += len(frames)
             if not samples:
                 continue
             if t_first is None:

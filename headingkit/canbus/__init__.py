@@ -43,6 +43,8 @@ __all__ = [
     "frame_from_record",
     "frame_to_record",
     "frames_from_records",
+    "frames_from_rows",
+    "frames_to_columns",
     "load_dbc",
     "open_bus",
     "open_replay",
@@ -65,7 +67,13 @@ if TYPE_CHECKING:
         encode_rate_of_turn,
         encode_vessel_heading,
     )
-    from headingkit.canbus.records import frame_from_record, frame_to_record, frames_from_records
+    from headingkit.canbus.records import (
+        frame_from_record,
+        frame_to_record,
+        frames_from_records,
+        frames_from_rows,
+        frames_to_columns,
+    )
     from headingkit.canbus.settings import DEFAULT_DBC_PATH, CanOutputSettings, CanSettings, SignalMapping, SpeedMapping
     from headingkit.canbus.source import (
         CanSource,
@@ -101,6 +109,8 @@ __getattr__ = lazy_exports(
         "encode_vessel_heading": "nmea2000",
         "frame_from_record": "records",
         "frame_to_record": "records",
+        "frames_from_rows": "records",
+        "frames_to_columns": "records",
         "frames_from_records": "records",
         "DEFAULT_DBC_PATH": "settings",
         "CanOutputSettings": "settings",

@@ -45,10 +45,11 @@ def simulation_epoch() -> float:
 
 def mcap_frames(path: Path) -> Iterator[can.Message]:
     """Raw frames recorded on ``/can/rx`` of an MCAP file (time order; a truncated file is salvaged)."""
-    from headingkit.canbus.records import frames_from_records
-    from headingkit.recording import read_messages
+    from headingkit.canbus.records import frames_from_rows
+    from headingkit.recording import read_tables
 
-    return frames_from_records((rec.t_ns, rec.data) for rec in read_messages([path], topics=["/can/rx"]))
+    table = read_tables([path], ["/can/rx"])["/can/rx"]
+    return frames_from_rows(table.t_ns, table.rows)
 
 
 def _status_table(pipeline: Pipeline, source: CanSource, recorder: Recorder | None) -> Table:

@@ -23,7 +23,7 @@ from headingkit.canbus.logfiles import LOG_SUFFIXES
 from headingkit.config import VehicleConfig
 from headingkit.conventions import FloatArray
 from headingkit.errors import InputError, RecordingError, SourceError
-from headingkit.recording import read_messages
+from headingkit.recording import Table, read_tables
 
 __all__ = ["Attitude", "DriveData", "load_drive"]
 
@@ -168,72 +168,38 @@ def salvage_note(report: object) -> str:
 
 def _read_mcap(files: list[Path]) -> DriveData:
     salvaged: list[str] = []
-    t_imu: list[int] = []
-    imu: list[list[float]] = []
-    head: dict[int, tuple[float, float, float, float, bool]] = {}
-    truth: dict[int, tuple[float, float, float, float, float]] = {}
-    nan = float("nan")
     try:
-        for rec in read_messages(
-            files,
-            topics=["/imu/raw", "/heading", "/truth/pose"],
-            on_salvage=lambda rep: salvaged.append(salvage_note(rep)),
-        ):
-            d = rec.data
-            if rec.topic == "/imu/raw":
-                mag = d.get("mag")
-                speed = d.get("speed_mps")
-                t_imu.append(rec.t_ns)
-                mag3 = mag if mag is not None else (nan, nan, nan)
-                imu.append([*d["gyr"], *d["acc"], *mag3, nan if speed is None else speed])
-            elif rec.topic == "/heading":
-                flags = d.get("flags") or {}
-                head[rec.t_ns] = (
-                    d["roll_deg"],
-                    d["pitch_deg"],
-                    d["heading_deg"],
-                    d["true_heading_deg"],
-                    bool(flags.get("at_rest", False)),
-                )
-            else:
-                truth[rec.t_ns] = (
-                    d["roll_deg"],
-                    d["pitch_deg"],
-                    d["heading_deg"],
-                    d["true_heading_deg"],
-                    d.get("speed_mps", nan),
-                )
+        tables = read_tables(
+            files, ["/imu/raw", "/heading", "/truth/pose"], on_salvage=lambda rep: salvaged.append(salvage_note(rep))
+        )
     except RecordingError as err:
         raise SourceError(f"cannot read {', '.join(map(str, files))}: {err}") from err
-    except (KeyError, TypeError, ValueError) as err:
-        raise SourceError(f"{', '.join(map(str, files))}: malformed /imu/raw or /heading message ({err!r})") from err
-    notes = list(salvaged)
-    if not imu:
+    imu = tables["/imu/raw"]
+    if len(imu) == 0:
         raise InputError(
             f"no /imu/raw samples in {', '.join(map(str, files))} (record with `headingkit run`, or give the CAN log)"
         )
-    tn = np.asarray(t_imu, dtype=np.int64)
-    arr = np.asarray(imu, dtype=float)
-    if arr.shape[1] != 10:
-        raise SourceError(f"{files[0]}: /imu/raw messages need gyr, acc and mag vectors of 3")
-    order = np.argsort(tn, kind="stable")
-    tn, arr = tn[order], arr[order]
-    keep = np.concatenate([[True], np.diff(tn) > 0])  # overlapping files: one sample per time
-    tn, arr = tn[keep], arr[keep]
-    attitude, at_rest = _attitude(tn, head, "/heading")
-    ref, speed = _attitude(tn, truth, "/truth/pose")
+    tn = imu.t_ns
+    keep = np.ones(tn.shape[0], dtype=bool)
+    keep[1:] = np.diff(tn) > 0  # overlapping files: one sample per time
+    tn = tn[keep]
+    head = tables["/heading"]
+    attitude, at_rest = _attitude(tn, head, "/heading", head["flags.at_rest"].astype(float))
+    truth = tables["/truth/pose"]
+    ref, speed = _attitude(tn, truth, "/truth/pose", truth["speed_mps"])
+    wheel = np.asarray(imu["speed_mps"][keep], dtype=float)
     return DriveData(
         t=tn / 1e9,
-        gyr=arr[:, 0:3],
-        acc=arr[:, 3:6],
-        mag=arr[:, 6:9],
+        gyr=np.asarray(imu["gyr"][keep], dtype=float),
+        acc=np.asarray(imu["acc"][keep], dtype=float),
+        mag=np.asarray(imu["mag"][keep], dtype=float),
         attitude=attitude,
         truth=ref,
-        speed_mps=_speed(arr[:, 9], speed),
+        speed_mps=_speed(wheel, speed),
         at_rest=at_rest,
         paths=tuple(files),
         kind="mcap",
-        notes=notes,
+        notes=salvaged,
     )
 
 
@@ -246,18 +212,18 @@ def _speed(wheel: np.ndarray, truth: np.ndarray | None) -> np.ndarray | None:
     return None
 
 
-def _attitude(tn: np.ndarray, table: dict[int, tuple], source: str) -> tuple[Attitude | None, np.ndarray | None]:
-    """Attitude aligned to the sample times (NaN where the topic has no message at that time), plus column 5."""
-    if not table:
+def _attitude(
+    tn: np.ndarray, table: Table, source: str, extra_column: np.ndarray
+) -> tuple[Attitude | None, np.ndarray | None]:
+    """Attitude of ``table`` at the sample times (NaN where it has no message at that time), plus ``extra_column``
+    at the same times (``at_rest`` for ``/heading``, speed for ``/truth/pose``)."""
+    if len(table) == 0:
         return None, None
-    keys = np.fromiter(table.keys(), np.int64, len(table))
-    vals = np.asarray(list(table.values()), dtype=float)
-    order = np.argsort(keys)
-    keys, vals = keys[order], vals[order]
-    idx = np.clip(np.searchsorted(keys, tn), 0, len(keys) - 1)
-    hit = keys[idx] == tn
+    idx = np.clip(np.searchsorted(table.t_ns, tn), 0, len(table) - 1)
+    hit = table.t_ns[idx] == tn
     out = np.full((tn.size, 5), np.nan)
-    out[hit] = vals[idx[hit]]
+    columns = [table[k] for k in ("roll_deg", "pitch_deg", "heading_deg", "true_heading_deg")]
+    out[hit] = np.column_stack([*columns, extra_column])[idx[hit]]
     att = Attitude(out[:, 0], out[:, 1], out[:, 2], out[:, 3], source)
     extra = out[:, 4]
     if source == "/heading":

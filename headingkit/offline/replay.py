@@ -1,6 +1,6 @@
 """Replay: re-run the whole pipeline on a recorded drive with another calibration, into a new MCAP file.
 
-Raw topics (``/can/rx``, ``/truth/pose``, ``/truth/sensor``) are copied message by message; ``/imu/raw`` and every
+Raw topics (``/can/rx``, ``/truth/pose``, ``/truth/sensor``) are copied byte for byte in blocks; ``/imu/raw`` and every
 derived topic (``/mag/calibrated``, ``/heading``, ``/ekf/state``, ``/tf``, ``/calibration/*``) are written anew by
 :class:`~headingkit.pipeline.Pipeline` (``persist=False``: the vehicle's calibration file is never touched). The
 output is written under a temporary name next to ``out`` and moved into place when complete; an existing file is
@@ -24,14 +24,13 @@ from typing import Any
 import numpy as np
 
 from headingkit.calibration import Calibration
-from headingkit.canbus import ImuDecoder, read_log
+from headingkit.canbus import ImuDecoder, frames_to_columns, read_log
 from headingkit.config import VehicleConfig
 from headingkit.conventions import wrap_180
 from headingkit.errors import InputError, RecordingError, SourceError
 from headingkit.offline.data import _classify, salvage_note
 from headingkit.pipeline import Pipeline
-from headingkit.recording import Recorder, RecordingSettings, open_recording, read_messages
-from headingkit.recording.messages import can_frame
+from headingkit.recording import Recorder, RecordingSettings, Table, read_tables
 
 __all__ = ["COPIED_TOPICS", "ReplayResult", "heading_stats", "replay"]
 
@@ -180,21 +179,6 @@ def replay(
     return result
 
 
-def _span(files: list[Path]) -> tuple[int, int]:
-    starts, ends = [], []
-    for p in files:
-        try:
-            c = open_recording(p)
-        except RecordingError as err:
-            raise SourceError(f"cannot read {p}: {err}") from err
-        if c.start_ns is not None:
-            starts.append(c.start_ns)
-            ends.append(c.end_ns)
-    if not starts:
-        raise InputError(f"no messages in {', '.join(map(str, files))}")
-    return min(starts), max(ends)
-
-
 def _replay_mcap(
     files: list[Path],
     pipeline: Pipeline,
@@ -203,100 +187,67 @@ def _replay_mcap(
     progress: ProgressCallback | None,
     block_samples: int,
 ) -> None:
-    start_ns, end_ns = _span(files)
-    span = max(end_ns - start_ns, 1)
     timer = _Timer()
-    buf_t: list[int] = []
-    buf: list[list[float]] = []
-    old: dict[int, float] = {}
-    truth: dict[int, float] = {}
-    new_t: list[np.ndarray] = []
-    new_h: list[np.ndarray] = []
-    nan = float("nan")
-    nan3 = [nan] * 3
-    last_t = 0
-    prev_tn = -1
-    copied = 0
-    pending: list[tuple[str, dict[str, Any]]] = []
-    pending_t = 0
-
-    def flush() -> None:
-        nonlocal buf_t, buf
-        if not buf_t:
-            return
-        t0 = time.perf_counter()
-        arr = np.asarray(buf, dtype=float)
-        t_arr = np.asarray(buf_t, dtype=np.int64)
-        keep = np.concatenate([[True], np.diff(t_arr) > 0])  # overlapping files: one sample per time
-        speed = arr[keep, 9]
-        output = pipeline.process(
-            t_arr[keep] / 1e9,
-            arr[keep, 0:3],
-            arr[keep, 3:6],
-            arr[keep, 6:9],
-            None if np.isnan(speed).all() else speed,  # as a live block without a speed source
-        )
-        timer.add("pipeline+record", t0)
-        new_t.append(t_arr[keep])
-        new_h.append(output.heading.heading_deg)
-        result.samples += int(keep.sum())
-        buf_t, buf = [], []
-        if progress is not None:
-            progress(min(1.0, (last_t - start_ns) / span))
-
-    t_read = time.perf_counter()
+    t0 = time.perf_counter()
     try:
-        topics = ["/imu/raw", "/heading", *COPIED_TOPICS]
-        for msg in read_messages(files, topics=topics, on_salvage=lambda rep: result.notes.append(salvage_note(rep))):
-            topic, tn, d = msg
-            if topic == "/imu/raw":
-                t_read = timer.add("read", t_read)
-                if tn <= prev_tn:
-                    pass  # a repeated or out-of-order sample (overlapping files): one sample per time
-                else:
-                    prev_tn = tn
-                    mag = d.get("mag")
-                    v = d.get("speed_mps")
-                    buf_t.append(tn)
-                    buf.append([*d["gyr"], *d["acc"], *(mag if mag is not None else nan3), nan if v is None else v])
-                last_t = tn
-                if len(buf_t) >= block_samples:
-                    flush()
-                t_read = time.perf_counter()
-            elif topic == "/heading":
-                old[tn] = d["heading_deg"]
-            else:
-                if topic == "/truth/pose":
-                    truth[tn] = d["heading_deg"]
-                t0 = timer.add("read", t_read)
-                if pending and tn != pending_t:
-                    rec.write_many(pending_t, pending)
-                    pending = []
-                pending_t = tn
-                pending.append((topic, d))  # messages of one time go in one write_many (one lock, one timer check)
-                copied += 1
-                t_read = timer.add("copy", t0)
-        t_read = timer.add("read", t_read)
-        if pending:
-            rec.write_many(pending_t, pending)
+        tables = read_tables(
+            files,
+            ["/imu/raw", "/heading", *COPIED_TOPICS],
+            on_salvage=lambda rep: result.notes.append(salvage_note(rep)),
+        )
     except RecordingError as err:
         raise SourceError(f"cannot read {', '.join(map(str, files))}: {err}") from err
-    except (KeyError, TypeError) as err:
-        raise SourceError(f"{', '.join(map(str, files))}: malformed /imu/raw message ({err!r})") from err
-    flush()
-    result.copied = copied
+    imu = tables["/imu/raw"]
+    t_ns = imu.t_ns
+    keep = np.ones(t_ns.shape[0], dtype=bool)
+    keep[1:] = np.diff(t_ns) > 0  # overlapping files repeat samples: one sample per time
+    t_ns = t_ns[keep]
+    gyr, acc, mag, speed = (np.asarray(imu[k][keep], dtype=float) for k in ("gyr", "acc", "mag", "speed_mps"))
+    copied = [tables[topic] for topic in COPIED_TOPICS if len(tables[topic])]
+    t0 = timer.add("read", t0)
+    n = t_ns.shape[0]
+    new_h = np.empty(n)
+    cursors = [0] * len(copied)
+    t = t_ns / 1e9
+    for a in range(0, n, block_samples):
+        b = min(n, a + block_samples)
+        sp = speed[a:b]
+        output = pipeline.process(t[a:b], gyr[a:b], acc[a:b], mag[a:b], None if np.isnan(sp).all() else sp)
+        new_h[a:b] = output.heading.heading_deg
+        t0 = timer.add("pipeline+record", t0)
+        # the raw topics of the same time span, so the new file's chunks hold the same seconds as the old one's
+        end = int(t_ns[b - 1]) if b < n else None
+        for k, table in enumerate(copied):
+            stop = len(table) if end is None else int(np.searchsorted(table.t_ns, end, side="right"))
+            if stop > cursors[k]:
+                rec.write_rows(table.topic, table.t_ns[cursors[k] : stop], table.raw()[cursors[k] : stop])
+                result.copied += stop - cursors[k]
+                cursors[k] = stop
+        t0 = timer.add("copy", t0)
+        result.samples += b - a
+        if progress is not None:
+            progress(b / n)
     result.time_s = timer.totals
-    if not new_t:
+    if n == 0:
         return
-    t_all = np.concatenate(new_t)
-    h_new = np.concatenate(new_h)
-    result.duration_s = float((t_all[-1] - t_all[0]) / 1e9)
-    h_old = np.array([old.get(int(t), np.nan) for t in t_all.tolist()])
-    result.stats["new_vs_old"] = heading_stats(h_new - h_old)
-    if truth:
-        h_true = np.array([truth.get(int(t), np.nan) for t in t_all.tolist()])
-        result.stats["new_vs_truth"] = heading_stats(h_new - h_true)
+    result.duration_s = float((t_ns[-1] - t_ns[0]) / 1e9)
+    h_old = _at_times(tables["/heading"], "heading_deg", t_ns)
+    result.stats["new_vs_old"] = heading_stats(new_h - h_old)
+    if len(tables["/truth/pose"]):
+        h_true = _at_times(tables["/truth/pose"], "heading_deg", t_ns)
+        result.stats["new_vs_truth"] = heading_stats(new_h - h_true)
         result.stats["old_vs_truth"] = heading_stats(h_old - h_true)
+
+
+def _at_times(table: Table, name: str, t_ns: np.ndarray) -> np.ndarray:
+    """``table[name]`` at exactly the log times ``t_ns`` (NaN where the table has no message at that time)."""
+    out = np.full(t_ns.shape[0], np.nan)
+    if len(table) == 0:
+        return out
+    i = np.clip(np.searchsorted(table.t_ns, t_ns), 0, len(table) - 1)
+    hit = table.t_ns[i] == t_ns
+    out[hit] = table[name][i[hit]]
+    return out
 
 
 def _replay_can(
@@ -312,28 +263,18 @@ def _replay_can(
     samples: list[Any] = []
     timer = _Timer()
     t_all: list[float] = []
+    frames: list[Any] = []
     for i, p in enumerate(files):
         t0 = time.perf_counter()
         for msg in read_log(p):
-            tn = max(0, round(msg.timestamp * 1e9))
-            rec.write(
-                "/can/rx",
-                tn,
-                can_frame(
-                    tn,
-                    msg.arbitration_id,
-                    msg.data,
-                    is_extended_id=msg.is_extended_id,
-                    is_error_frame=msg.is_error_frame,
-                    is_remote_frame=msg.is_remote_frame,
-                    dlc=msg.dlc,
-                ),
-            )
-            result.copied += 1
+            frames.append(msg)
             s = decoder.feed(msg)
             if s is not None:
                 samples.append(s)
             if len(samples) >= block_samples:
+                rec.write_block("/can/rx", *frames_to_columns(frames))
+                result.copied += len(frames)
+                frames = []
                 t0 = timer.add("read+copy", t0)
                 out = pipeline.process_samples(samples)
                 if out is not None:
@@ -341,6 +282,10 @@ def _replay_can(
                 result.samples += len(samples)
                 samples = []
                 t0 = timer.add("pipeline+record", t0)
+        if frames:
+            rec.write_block("/can/rx", *frames_to_columns(frames))
+            result.copied += len(frames)
+            frames = []
         timer.add("read+copy", t0)
         if progress is not None:
             progress((i + 1) / len(files))

@@ -6,13 +6,12 @@ from __future__ import annotations
 import os
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 
 from headingkit.conventions import wrap_180
 from headingkit.errors import InputError
-from headingkit.recording import read_messages
+from headingkit.recording import read_messages, read_tables
 
 __all__ = ["Timeline", "load_timeline", "plot_timeline"]
 
@@ -56,33 +55,32 @@ def load_timeline(paths: list[Path]) -> Timeline:
     Raises:
         InputError: the recording has no ``/heading`` messages.
     """
-    heading: list[tuple[int, dict[str, Any]]] = []
-    truth: dict[int, float] = {}
+    tables = read_tables(paths, ["/heading", "/truth/pose"])
+    head = tables["/heading"]
+    if len(head) == 0:
+        raise InputError(f"{', '.join(map(str, paths))}: no /heading messages to plot (was it recorded by run?)")
     residual: list[tuple[int, float]] = []
     events: list[tuple[int, str, str]] = []
-    topics = ["/heading", "/truth/pose", "/calibration/residual", "/calibration/events"]
-    for msg in read_messages(paths, topics=topics):
+    for msg in read_messages(paths, topics=["/calibration/residual", "/calibration/events"]):
         d = msg.data
-        if msg.topic == "/heading":
-            heading.append((msg.t_ns, d))
-        elif msg.topic == "/truth/pose":
-            truth[msg.t_ns] = float(d["true_heading_deg"])
-        elif msg.topic == "/calibration/residual":
+        if msg.topic == "/calibration/residual":
             if "mean_norm" in d and d.get("field_strength"):
                 residual.append((msg.t_ns, float(d["mean_norm"]) / float(d["field_strength"]) - 1.0))
         else:
             events.append((msg.t_ns, str(d["kind"]), str(d.get("reason", ""))))
-    if not heading:
-        raise InputError(f"{', '.join(map(str, paths))}: no /heading messages to plot (was it recorded by run?)")
-    t0 = heading[0][0]
-    t_ns = np.array([tn for tn, _ in heading], dtype=np.int64)
+    t_ns = head.t_ns
+    t0 = int(t_ns[0])
+    truth = tables["/truth/pose"]
+    truth_arr = None
+    if len(truth):
+        truth_arr = np.full(t_ns.shape[0], np.nan)
+        i = np.clip(np.searchsorted(truth.t_ns, t_ns), 0, len(truth) - 1)
+        hit = truth.t_ns[i] == t_ns
+        truth_arr[hit] = truth["true_heading_deg"][i[hit]]
 
     def col(key: str) -> np.ndarray:
-        return np.array([float("nan") if d.get(key) is None else float(d[key]) for _, d in heading])
+        return np.asarray(head[key], dtype=float)
 
-    truth_arr = None
-    if truth:
-        truth_arr = np.array([truth.get(int(tn), np.nan) for tn in t_ns.tolist()])
     return Timeline(
         t0_ns=t0,
         t=(t_ns - t0) / 1e9,
@@ -91,7 +89,7 @@ def load_timeline(paths: list[Path]) -> Timeline:
         sigma_deg=col("heading_sigma_deg"),
         roll_deg=col("roll_deg"),
         pitch_deg=col("pitch_deg"),
-        mag_rejected=np.array([bool(d.get("flags", {}).get("mag_rejected", False)) for _, d in heading]),
+        mag_rejected=head["flags.mag_rejected"].astype(bool),
         truth_true_heading_deg=truth_arr,
         residual_t=np.array([(tn - t0) / 1e9 for tn, _ in residual]),
         residual_rel=np.array([r for _, r in residual]),

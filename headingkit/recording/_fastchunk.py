@@ -13,7 +13,8 @@ from __future__ import annotations
 import struct
 from typing import Any
 
-from mcap.records import MessageIndex
+import numpy as np
+from mcap.opcode import Opcode
 from mcap.writer import Writer
 
 __all__ = ["FastWriter"]
@@ -21,6 +22,38 @@ __all__ = ["FastWriter"]
 _MESSAGE_HEAD = struct.Struct("<BQHIQQ")  # opcode, record length, channel id, sequence, log time, publish time
 _MESSAGE_OPCODE = 0x05
 _MESSAGE_FIXED = 2 + 4 + 8 + 8
+
+
+class _MessageIndex:
+    """A chunk's MessageIndex for one channel that also takes whole blocks of entries as numpy arrays.
+
+    Same record as mcap's ``MessageIndex.write`` (entries in insertion order), written with one ``write`` of the
+    packed entries instead of two calls per entry — the index of a one-hour 200 Hz drive has millions of them.
+    """
+
+    __slots__ = ("_parts", "channel_id", "records")
+
+    def __init__(self, channel_id: int) -> None:
+        self.channel_id = channel_id
+        self.records: list[tuple[int, int]] = []  # single entries appended since the last block
+        self._parts: list[np.ndarray] = []
+
+    def add_block(self, log_times: np.ndarray, offsets: np.ndarray) -> None:
+        if self.records:
+            self._parts.append(np.array(self.records, dtype="<u8").reshape(-1, 2))
+            self.records = []
+        self._parts.append(np.column_stack((log_times, offsets)).astype("<u8"))
+
+    def write(self, stream: Any) -> None:
+        parts = self._parts
+        if self.records:
+            parts = [*parts, np.array(self.records, dtype="<u8").reshape(-1, 2)]
+        entries = np.concatenate(parts).tobytes() if parts else b""
+        stream.start_record(Opcode.MESSAGE_INDEX)
+        stream.write2(self.channel_id)
+        stream.write4(len(entries))
+        stream.write(entries)
+        stream.finish_record()
 
 
 class FastWriter(Writer):
@@ -66,7 +99,7 @@ class FastWriter(Writer):
                 builder.message_end_time = log_time
         index = builder.message_indices.get(channel_id)
         if index is None:
-            index = builder.message_indices[channel_id] = MessageIndex(channel_id=channel_id, records=[])
+            index = builder.message_indices[channel_id] = _MessageIndex(channel_id)
         records = builder.record_writer
         index.records.append((log_time, records.count))
         builder.num_messages += 1
@@ -116,12 +149,64 @@ class FastWriter(Writer):
             counts[channel_id] += 1
             index = indices.get(channel_id)
             if index is None:
-                index = indices[channel_id] = MessageIndex(channel_id=channel_id, records=[])
+                index = indices[channel_id] = _MessageIndex(channel_id)
             index.records.append((log_time, offset))
             size = _MESSAGE_FIXED + len(data)
             parts.append(pack(_MESSAGE_OPCODE, size, channel_id, sequence, log_time, log_time))
             parts.append(data)
             offset += 9 + size
         records.write(b"".join(parts))
+        if records.count > chunk_size:
+            finalize()
+
+    def add_block(self, channel_id: int, log_times: np.ndarray, rows: np.ndarray, first_sequence: int) -> None:
+        """Add ``len(log_times)`` messages of one channel at once; ``rows``: (N, size) uint8 payloads.
+
+        Log time = publish time; sequences count up from ``first_sequence``. The records are built as one numpy
+        structured array (the same bytes :meth:`add_message` writes); the chunk-size check runs once at the end.
+        """
+        n = int(log_times.shape[0])
+        if n == 0:
+            return
+        size = int(rows.shape[1])
+        fast = self._fast
+        if fast is None:
+            for i in range(n):
+                t = int(log_times[i])
+                super().add_message(channel_id, t, rows[i].tobytes(), t, first_sequence + i)
+            return
+        stats, builder, chunk_size, finalize = fast
+        record = np.dtype(
+            [("op", "u1"), ("len", "<u8"), ("ch", "<u2"), ("seq", "<u4"), ("lt", "<u8"), ("pt", "<u8"),
+             ("data", "u1", (size,))]
+        )  # fmt: skip
+        out = np.empty(n, dtype=record)
+        out["op"] = _MESSAGE_OPCODE
+        out["len"] = _MESSAGE_FIXED + size
+        out["ch"] = channel_id
+        out["seq"] = np.arange(first_sequence, first_sequence + n, dtype=np.uint32)
+        out["lt"] = log_times
+        out["pt"] = log_times
+        out["data"] = rows
+        t_min, t_max = int(log_times.min()), int(log_times.max())
+        if stats.message_count == 0 or t_min < stats.message_start_time:
+            stats.message_start_time = t_min
+        if t_max > stats.message_end_time:
+            stats.message_end_time = t_max
+        stats.message_count += n
+        stats.channel_message_counts[channel_id] += n
+        if builder.num_messages == 0:
+            builder.message_start_time, builder.message_end_time = t_min, t_max
+        else:
+            builder.message_start_time = min(builder.message_start_time, t_min)
+            builder.message_end_time = max(builder.message_end_time, t_max)
+        builder.num_messages += n
+        index = builder.message_indices.get(channel_id)
+        if index is None:
+            index = builder.message_indices[channel_id] = _MessageIndex(channel_id)
+        records = builder.record_writer
+        offsets = records.count + np.arange(n, dtype=np.int64) * record.itemsize
+        index.add_block(log_times, offsets)
+        records.write(out.tobytes())
         if records.count > chunk_size:
             finalize()

@@ -21,6 +21,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, BinaryIO
 
+import numpy as np
 from mcap.data_stream import ReadDataStream
 from mcap.opcode import Opcode
 from mcap.records import (
@@ -38,7 +39,7 @@ from mcap.records import (
 
 from headingkit.errors import RecordingError
 
-__all__ = ["MAGIC", "ChunkRef", "McapContents", "SalvageReport", "read_chunk", "scan"]
+__all__ = ["MAGIC", "ChunkRef", "McapContents", "SalvageReport", "read_chunk", "read_chunk_columns", "scan"]
 
 MAGIC = b"\x89MCAP0\r\n"
 _FOOTER_RECORD = 1 + 8 + 20
@@ -62,6 +63,9 @@ class ChunkRef:
     start_ns: int
     end_ns: int
     order: int  # position among the file's chunks
+    # file offset of each channel's MessageIndex record for this chunk (from the summary or found by the walk)
+    index_offsets: dict[int, int] = field(default_factory=dict)
+    channel_ids: frozenset[int] | None = None  # channels with messages in the chunk, when the walk saw them
 
 
 @dataclass(slots=True)
@@ -259,6 +263,94 @@ def read_chunk(f: BinaryIO, ref: ChunkRef, path: Path) -> list[tuple[int, int, i
         ) from err
 
 
+_MESSAGE_HEAD_SIZE = 9 + _MSG.size  # opcode, length, channel, sequence, log time, publish time
+_INDEX_HEAD = struct.Struct("<BQHI")
+
+
+def read_chunk_columns(
+    f: BinaryIO, ref: ChunkRef, path: Path, wanted: dict[int, int]
+) -> dict[int, tuple[np.ndarray, np.ndarray]]:
+    """The messages of the ``wanted`` channels (``{channel id: payload bytes}``) in one chunk, without a Python loop
+    per message: ``{channel id: (log times (N,) uint64, payloads (N, size) uint8)}``, in stored order.
+
+    Messages are located through the chunk's MessageIndex records (checked against the records they point at);
+    a chunk without them is walked record by record. Every payload must have the channel's fixed size.
+
+    Raises:
+        RecordingError: the chunk or its index is damaged, or a message has another size.
+    """
+    try:
+        f.seek(ref.offset)
+        head = f.read(9)
+        body = f.read(ref.length)
+        if len(head) < 9 or head[0] != Opcode.CHUNK or len(body) < ref.length:
+            raise _Corrupt("chunk record is cut off or misplaced")
+        _, _, _, records = _chunk_records(body)
+        buf = np.frombuffer(records, dtype=np.uint8)
+        present = ref.channel_ids if ref.channel_ids is not None else frozenset(ref.index_offsets)
+        channels = [c for c in wanted if c in present]
+        if all(c in ref.index_offsets for c in channels):
+            located = {c: _indexed(f, ref.index_offsets[c], c) for c in channels}
+        else:
+            located = _walk_offsets(records, set(channels))
+        out = {}
+        for c, (times, offsets) in located.items():
+            out[c] = (times, _payloads(buf, offsets, c, wanted[c]))
+        return out
+    except _Corrupt as err:
+        raise RecordingError(
+            f"{path}: chunk at offset {ref.offset} is damaged: {err}; `headingkit logs repair` keeps the good chunks"
+        ) from err
+
+
+def _indexed(f: BinaryIO, offset: int, channel_id: int) -> tuple[np.ndarray, np.ndarray]:
+    f.seek(offset)
+    head = f.read(_INDEX_HEAD.size)
+    if len(head) < _INDEX_HEAD.size:
+        raise _Corrupt("message index cut off")
+    op, _, cid, nbytes = _INDEX_HEAD.unpack(head)
+    if op != Opcode.MESSAGE_INDEX or cid != channel_id or nbytes % 16:
+        raise _Corrupt("message index does not match its chunk index entry")
+    data = f.read(nbytes)
+    if len(data) < nbytes:
+        raise _Corrupt("message index cut off")
+    entries = np.frombuffer(data, dtype="<u8").reshape(-1, 2)
+    return entries[:, 0], entries[:, 1].astype(np.int64)
+
+
+def _walk_offsets(records: bytes, channels: set[int]) -> dict[int, tuple[np.ndarray, np.ndarray]]:
+    found: dict[int, tuple[list[int], list[int]]] = {c: ([], []) for c in channels}
+    for op, start, end in _iter_inner(records):
+        if op == Opcode.MESSAGE and end - start >= _MSG.size:
+            channel_id, _, log_time, _ = _MSG.unpack_from(records, start)
+            if channel_id in found:
+                found[channel_id][0].append(log_time)
+                found[channel_id][1].append(start - 9)
+    return {c: (np.array(t, dtype=np.uint64), np.array(o, dtype=np.int64)) for c, (t, o) in found.items() if t}
+
+
+def _payloads(buf: np.ndarray, offsets: np.ndarray, channel_id: int, size: int) -> np.ndarray:
+    """(N, size) payload bytes of the message records starting at ``offsets``, after checking their heads."""
+    n = offsets.shape[0]
+    stride = _MESSAGE_HEAD_SIZE + size
+    if n == 0:
+        return np.empty((0, size), dtype=np.uint8)
+    if int(offsets.min()) < 0 or int(offsets.max()) + stride > buf.shape[0]:
+        raise _Corrupt("message index points outside its chunk")
+    heads = buf[offsets[:, None] + np.arange(11)]  # opcode, record length (u64), channel id (u16)
+    lengths = heads[:, 1:9].copy().view("<u8")[:, 0]
+    channels = heads[:, 9:11].copy().view("<u2")[:, 0]
+    if not (np.all(heads[:, 0] == Opcode.MESSAGE) and np.all(channels == channel_id)):
+        raise _Corrupt("message index points at other records")
+    if not np.all(lengths == stride - 9):
+        bad = int(lengths[lengths != stride - 9][0]) - _MSG.size
+        raise _Corrupt(f"a message of channel {channel_id} has {bad} bytes, its layout {size}")
+    start = int(offsets[0])
+    if np.all(np.diff(offsets) == stride):  # back-to-back records (one written block): a reshape, no gather
+        return buf[start : start + n * stride].reshape(n, stride)[:, _MESSAGE_HEAD_SIZE:].copy()
+    return buf[(offsets + _MESSAGE_HEAD_SIZE)[:, None] + np.arange(size)]
+
+
 # ----------------------------------------------------------------------------------------------- summary path
 def _read_summary(f: BinaryIO, path: Path, size: int) -> McapContents | None:
     """Contents from the summary section, or None when there is no usable (CRC-valid) summary."""
@@ -304,6 +396,7 @@ def _read_summary(f: BinaryIO, path: Path, size: int) -> McapContents | None:
                         ci.message_start_time,
                         ci.message_end_time,
                         len(out.chunks),
+                        dict(ci.message_index_offsets),
                     )
                 )
                 out.compression.add(ci.compression or "none")
@@ -410,6 +503,9 @@ def _walk(f: BinaryIO, path: Path, size: int) -> McapContents:
                     out.loose_messages.append((log_time, channel_id, sequence, publish_time, bytes(body[_MSG.size :])))
             elif op == Opcode.CHUNK:
                 _walk_chunk(out, body, pos, length, add_message, note)
+            elif op == Opcode.MESSAGE_INDEX and out.chunks and len(body) >= 2:
+                (channel_id,) = struct.unpack_from("<H", body, 0)
+                out.chunks[-1].index_offsets[channel_id] = pos
             elif op == Opcode.ATTACHMENT:
                 _check_attachment_crc(body)
                 out.attachments.append(_parse(Attachment, body))
@@ -454,7 +550,8 @@ def _walk_chunk(out: McapContents, body: bytes, pos: int, length: int, add_messa
         (out.schemas if op == Opcode.SCHEMA else out.channels)[record.id] = record
     for log_time, channel_id in times:
         add_message(log_time, channel_id)
-    out.chunks.append(ChunkRef(pos, length, start, end, len(out.chunks)))
+    channel_ids = frozenset(channel_id for _, channel_id in times)
+    out.chunks.append(ChunkRef(pos, length, start, end, len(out.chunks), channel_ids=channel_ids))
     out.compression.add(compression or "none")
     report.chunks_kept += 1
 

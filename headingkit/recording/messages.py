@@ -12,6 +12,8 @@ from collections.abc import Mapping, Sequence
 from dataclasses import asdict, is_dataclass
 from typing import Any
 
+import numpy as np
+
 from headingkit.recording.encoding import stamp
 from headingkit.recording.topics import CALIBRATION_EVENT_KINDS
 
@@ -61,7 +63,6 @@ def can_frame(
     is_remote_frame: bool = False,
     is_fd: bool = False,
     dlc: int | None = None,
-    channel: str | None = None,
 ) -> dict[str, Any]:
     """A ``/can/rx`` message (payload base64-encoded)."""
     payload = bytes(data)
@@ -77,8 +78,6 @@ def can_frame(
         msg["is_remote_frame"] = True
     if is_fd:
         msg["is_fd"] = True
-    if channel is not None:
-        msg["channel"] = str(channel)
     return msg
 
 
@@ -111,6 +110,26 @@ def frame_transform(
         "child_frame_id": child_frame_id,
         "translation": {"x": 0.0, "y": 0.0, "z": 0.0},
         "rotation": {"x": qx, "y": qy, "z": qz, "w": qw},
+    }
+
+
+def frame_transform_columns(quat_nb: np.ndarray) -> dict[str, np.ndarray]:
+    """``/tf`` columns for ``Recorder.write_block`` from (N, 4) attitudes ``q_nb`` (as :func:`frame_transform`)."""
+    q = np.asarray(quat_nb, dtype=float).reshape(-1, 4)
+    w, x, y, z = q[:, 0], q[:, 1], q[:, 2], q[:, 3]
+    s = 0.7071067811865476
+    # q_enu_flu = q_enu_ned ⊗ q_nb ⊗ q_frd_flu, expanded as in frame_transform
+    qw, qx, qy, qz = -s * (w + z), s * (-x - y), s * (y - x), -s * (w - z)
+    sign = np.where(qw < 0.0, -1.0, 1.0)
+    zero = np.zeros(q.shape[0])
+    return {
+        "translation.x": zero,
+        "translation.y": zero,
+        "translation.z": zero,
+        "rotation.x": sign * qx,
+        "rotation.y": sign * qy,
+        "rotation.z": sign * qz,
+        "rotation.w": sign * qw,
     }
 
 

@@ -16,23 +16,28 @@ from operator import attrgetter, itemgetter
 from pathlib import Path
 from typing import Any, NamedTuple
 
+import numpy as np
 from mcap.well_known import MessageEncoding
 
 from headingkit.errors import RecordingError
+from headingkit.recording.cdr import Layout
 from headingkit.recording.encoding import decode_message
-from headingkit.recording.mcapfile import ChunkRef, McapContents, SalvageReport, read_chunk, scan
+from headingkit.recording.mcapfile import ChunkRef, McapContents, SalvageReport, read_chunk, read_chunk_columns, scan
 from headingkit.recording.recorder import CALIBRATION_ATTACHMENT, CONFIG_METADATA
+from headingkit.recording.topics import get_topic, layout_for_schema
 
 __all__ = [
     "CalibrationInfo",
     "RecordedMessage",
     "RecordingInfo",
+    "Table",
     "TopicInfo",
     "expand_paths",
     "info",
     "open_recording",
     "read_calibrations",
     "read_messages",
+    "read_tables",
     "salvage",
 ]
 
@@ -113,23 +118,39 @@ def _chain(iterators: list[Iterator[RecordedMessage]]) -> Iterator[RecordedMessa
         yield from it
 
 
-def _wanted_channels(contents: McapContents, topics: set[str] | None) -> dict[int, str]:
-    wanted: dict[int, str] = {}
+def _channel_layout(contents: McapContents, cid: int) -> Layout | None:
+    """The headingkit binary layout of a CDR channel (None when the channel is not one of ours)."""
+    channel = contents.channels[cid]
+    schema = contents.schemas.get(channel.schema_id)
+    if channel.message_encoding != MessageEncoding.CDR or schema is None:
+        return None
+    layout = layout_for_schema(schema.name)
+    if layout is None or schema.data != layout.definition.encode("utf-8"):
+        return None  # another program's type, or another version of ours: not decodable here
+    return layout
+
+
+def _wanted_channels(contents: McapContents, topics: set[str] | None) -> dict[int, tuple[str, Layout | None]]:
+    wanted: dict[int, tuple[str, Layout | None]] = {}
     for cid, channel in contents.channels.items():
         if topics is not None and channel.topic not in topics:
             continue
+        layout = None
         if channel.message_encoding != MessageEncoding.JSON:
-            if topics is not None:
-                raise RecordingError(
-                    f"{contents.path}: topic {channel.topic} is {channel.message_encoding!r}-encoded, not JSON"
-                )
-            continue
-        wanted[cid] = channel.topic
+            layout = _channel_layout(contents, cid)
+            if layout is None:
+                if topics is not None:
+                    raise RecordingError(
+                        f"{contents.path}: topic {channel.topic} is {channel.message_encoding!r}-encoded with a "
+                        "schema headingkit does not know"
+                    )
+                continue
+        wanted[cid] = (channel.topic, layout)
     return wanted
 
 
 def _iter_file(
-    contents: McapContents, wanted: dict[int, str], start_ns: int | None, end_ns: int | None
+    contents: McapContents, wanted: dict[int, tuple[str, Layout | None]], start_ns: int | None, end_ns: int | None
 ) -> Iterator[RecordedMessage]:
     if not wanted:
         return
@@ -146,10 +167,17 @@ def _iter_file(
         return out
 
     def decode(t_ns: int, cid: int, data: bytes) -> RecordedMessage:
+        topic, layout = wanted[cid]
+        if layout is not None:
+            if len(data) != layout.size:
+                raise RecordingError(
+                    f"{path}: a message on {topic} at t_ns={t_ns} has {len(data)} bytes, not {layout.size}"
+                )
+            return RecordedMessage(topic, t_ns, layout.to_dict(layout.decode(data)[0]))
         try:
-            return RecordedMessage(wanted[cid], t_ns, decode_message(data))
+            return RecordedMessage(topic, t_ns, decode_message(data))
         except ValueError as err:
-            raise RecordingError(f"{path}: a message on {wanted[cid]} at t_ns={t_ns} is not valid JSON") from err
+            raise RecordingError(f"{path}: a message on {topic} at t_ns={t_ns} is not valid JSON") from err
 
     try:
         f = open(path, "rb")  # closed in the finally of this generator
@@ -179,6 +207,131 @@ def _iter_file(
                 yield decode(t_ns, cid, data)
     finally:
         f.close()
+
+
+# ------------------------------------------------------------------------------------------------ bulk tables
+@dataclass(frozen=True, slots=True)
+class Table:
+    """Every message of one per-sample topic as columns: log times and the binary rows, in time order.
+
+    ``rows`` is a numpy structured array of the topic's :class:`~headingkit.recording.cdr.Layout` (field names
+    dotted along nesting, e.g. ``rows["flags.at_rest"]``); ``rows.view(np.uint8)`` are the message bytes, which
+    :meth:`headingkit.recording.Recorder.write_rows` writes back unchanged.
+    """
+
+    topic: str
+    t_ns: np.ndarray
+    rows: np.ndarray
+
+    def __len__(self) -> int:
+        return int(self.t_ns.shape[0])
+
+    def __getitem__(self, name: str) -> np.ndarray:
+        return self.rows[name]
+
+    @property
+    def t(self) -> np.ndarray:
+        """Log times, s (float)."""
+        return self.t_ns.astype(np.float64) / 1e9
+
+    def raw(self) -> np.ndarray:
+        """(N, size) uint8: the message bytes."""
+        return self.rows.view(np.uint8).reshape(len(self), -1)
+
+
+def read_tables(
+    paths: str | os.PathLike[str] | Iterable[str | os.PathLike[str]],
+    topics: Iterable[str],
+    start_ns: int | None = None,
+    end_ns: int | None = None,
+    *,
+    on_salvage: SalvageCallback | None = None,
+) -> dict[str, Table]:
+    """The per-sample ``topics`` of one or more recordings as :class:`Table` s (``start_ns ≤ t < end_ns``).
+
+    The fast way to read a drive: binary messages are located through the chunks' message indexes and cut out
+    with numpy (no Python loop per message). JSON messages of these topics (older recordings) are converted row by
+    row. Files may be given in any order and overlap; a topic absent from all of them has an
+    empty table. Equal log times keep their recorded order.
+
+    Raises:
+        RecordingError: a topic without a binary layout, an unreadable or damaged file (as :func:`read_messages`).
+    """
+    wanted_topics = list(dict.fromkeys(topics))
+    layouts = {}
+    for name in wanted_topics:
+        layout = get_topic(name).layout
+        if layout is None:
+            raise RecordingError(f"{name} is not a per-sample (binary) topic; read it with read_messages")
+        layouts[name] = layout
+    parts: dict[str, list[tuple[np.ndarray, np.ndarray]]] = {name: [] for name in wanted_topics}
+    lo = -1 if start_ns is None else start_ns
+    hi = 1 << 64 if end_ns is None else end_ns
+    for path in expand_paths(paths):
+        contents = open_recording(path, on_salvage=on_salvage)
+        binary: dict[int, int] = {}
+        json_topics: set[str] = set()
+        topic_of: dict[int, str] = {}
+        for cid, channel in contents.channels.items():
+            if channel.topic not in layouts:
+                continue
+            topic_of[cid] = channel.topic
+            if channel.message_encoding == MessageEncoding.JSON:
+                json_topics.add(channel.topic)
+            elif _channel_layout(contents, cid) is layouts[channel.topic]:
+                binary[cid] = layouts[channel.topic].size
+            else:
+                raise RecordingError(
+                    f"{path}: topic {channel.topic} is {channel.message_encoding!r}-encoded with a schema "
+                    "headingkit does not know"
+                )
+        if binary:
+            _read_binary(contents, binary, topic_of, lo, hi, parts)
+        if json_topics:
+            for msg in read_messages([path], json_topics, start_ns, end_ns):
+                row = layouts[msg.topic].from_dict(msg.t_ns, msg.data)
+                parts[msg.topic].append((np.array([msg.t_ns], dtype=np.uint64), row.view(np.uint8).reshape(1, -1)))
+    out = {}
+    for name in wanted_topics:
+        layout = layouts[name]
+        pieces = parts[name]
+        if not pieces:
+            out[name] = Table(name, np.empty(0, dtype=np.int64), layout.empty(0))
+            continue
+        times = np.concatenate([p[0] for p in pieces]).astype(np.int64)
+        raw = np.concatenate([p[1] for p in pieces])
+        if times.size > 1 and np.any(np.diff(times) < 0):
+            order = np.argsort(times, kind="stable")
+            times, raw = times[order], raw[order]
+        out[name] = Table(name, times, layout.decode(raw))
+    return out
+
+
+def _read_binary(
+    contents: McapContents,
+    wanted: dict[int, int],
+    topic_of: dict[int, str],
+    lo: int,
+    hi: int,
+    parts: dict[str, list[tuple[np.ndarray, np.ndarray]]],
+) -> None:
+    path = contents.path
+    refs = sorted((r for r in contents.chunks if r.end_ns >= lo and r.start_ns < hi), key=attrgetter("start_ns"))
+    try:
+        f = open(path, "rb")
+    except OSError as err:
+        raise RecordingError(f"cannot open {path}: {err}") from err
+    with f:
+        for ref in refs:
+            for cid, (times, payloads) in read_chunk_columns(f, ref, path, wanted).items():
+                if ref.start_ns < lo or ref.end_ns >= hi:
+                    keep = (times >= max(lo, 0)) & (times < hi)
+                    times, payloads = times[keep], payloads[keep]
+                parts[topic_of[cid]].append((times, payloads))
+    for log_time, cid, _, _, data in contents.loose_messages:
+        if cid in wanted and lo <= log_time < hi and len(data) == wanted[cid]:
+            row = np.frombuffer(data, dtype=np.uint8).reshape(1, -1)
+            parts[topic_of[cid]].append((np.array([log_time], dtype=np.uint64), row))
 
 
 # ------------------------------------------------------------------------------------------------------- info

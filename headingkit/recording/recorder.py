@@ -40,12 +40,15 @@ from pathlib import Path
 from types import FrameType, TracebackType
 from typing import IO, Any
 
+import numpy as np
 import tomli_w
 from mcap.well_known import MessageEncoding, SchemaEncoding
 from mcap.writer import CompressionType
+from numpy.typing import ArrayLike
 
 from headingkit.errors import ConfigError, RecordingError
 from headingkit.recording._fastchunk import FastWriter
+from headingkit.recording.cdr import Layout
 from headingkit.recording.encoding import encode_message, stamp
 from headingkit.recording.messages import log_level
 from headingkit.recording.settings import RecordingSettings
@@ -263,7 +266,7 @@ class Recorder:
             t_ns = _as_ns(t_ns)
         if t_ns < 0:
             raise RecordingError(f"t_ns={t_ns} on {topic}: MCAP log times must be ≥ 0")
-        self._append(((topic, encode_message(t_ns, message, topic)),), t_ns)
+        self._append(((topic, _encode(topic, t_ns, message)),), t_ns)
 
     def write_many(
         self, t_ns: int, messages: Mapping[str, Mapping[str, Any]] | Iterable[tuple[str, Mapping[str, Any]]]
@@ -278,9 +281,75 @@ class Recorder:
         if t_ns < 0:
             raise RecordingError(f"t_ns={t_ns}: MCAP log times must be ≥ 0")
         items = messages.items() if isinstance(messages, Mapping) else messages
-        encoded = [(topic, encode_message(t_ns, message, topic)) for topic, message in items]
+        encoded = [(topic, _encode(topic, t_ns, message)) for topic, message in items]
         if encoded:
             self._append(encoded, t_ns)
+
+    def write_block(self, topic: str, t_ns: ArrayLike, columns: Mapping[str, ArrayLike]) -> None:
+        """Record one message per entry of ``t_ns`` (int ns, (N,)) on a binary topic, from field columns.
+
+        ``columns`` maps the layout's field names (dotted for nested fields, e.g. ``flags.at_rest``) to (N,) or
+        (N, k) arrays; ``timestamp`` is taken from ``t_ns``, float fields left out are NaN. Encoded and written
+        without a per-message Python loop — the way to record 200 Hz data.
+
+        Raises:
+            RecordingError: not a binary topic, an unknown field, a bad shape or time, or the file cannot be written.
+        """
+        layout = _binary_layout(topic)
+        times = _as_ns_array(t_ns, topic)
+        if times.size:
+            self._append_block(topic, times, layout.encode(times, columns).view(np.uint8).reshape(times.size, -1))
+
+    def write_rows(self, topic: str, t_ns: ArrayLike, rows: np.ndarray) -> None:
+        """Record already-encoded binary messages ((N, size) uint8, e.g. rows read from another recording)."""
+        layout = _binary_layout(topic)
+        times = _as_ns_array(t_ns, topic)
+        data = np.asarray(rows)
+        if data.dtype != np.uint8:
+            data = data.view(np.uint8)
+        data = data.reshape(times.size, -1) if times.size else data
+        if times.size and data.shape[1] != layout.size:
+            raise RecordingError(f"{topic}: rows of {data.shape[1]} bytes, the layout has {layout.size}")
+        if times.size:
+            self._append_block(topic, times, data)
+
+    def _append_block(self, topic: str, times: np.ndarray, rows: np.ndarray) -> None:
+        """Add a block of one binary topic under the lock (see :meth:`_append`)."""
+        in_main = threading.get_ident() == self._main_ident
+        t_last = int(times[-1])
+        with self._lock:
+            if in_main:
+                self._main_busy = True
+            try:
+                f = self._file
+                if f is None:
+                    raise RecordingError("recorder is not open (use it as a context manager)")
+                channel_id = f.channels.get(topic) or self._register(f, topic)
+                first = f.sequences[channel_id] + 1
+                f.sequences[channel_id] += times.size
+                try:
+                    f.writer.add_block(channel_id, times, rows, first)
+                except OSError as err:
+                    raise RecordingError(f"cannot write {f.path}: {err}") from err
+                self.messages_written += times.size
+                self.bytes_written += rows.size
+                self._after_write(f, int(times.min()), t_last)
+            finally:
+                if in_main:
+                    self._main_busy = False
+        if self._pending_signal is not None and in_main and not self._closing:
+            signum, self._pending_signal = self._pending_signal, None
+            _raise_for_signal(signum)
+
+    def _after_write(self, f: _OpenFile, t_first: int, t_ns: int) -> None:
+        """Start the chunk timers on a chunk's first write; flush the chunk when it spans the flush interval."""
+        if f.chunk_start_ns is None:
+            if f.first_ns is None:
+                f.first_ns = t_first
+            f.chunk_start_ns = t_first
+            f.chunk_start_mono = time.monotonic()
+        elif t_ns - f.chunk_start_ns >= self._interval_ns or time.monotonic() - f.chunk_start_mono >= self._interval_s:
+            self._flush_chunk(f, t_ns)
 
     def _append(self, encoded: Sequence[tuple[str, bytes]], t_ns: int) -> None:
         """Add already-encoded messages under the lock; signals are deferred until the file is consistent."""
@@ -315,16 +384,7 @@ class Recorder:
                     raise RecordingError(f"cannot write {f.path}: {err}") from err
                 self.messages_written += count
                 self.bytes_written += size
-                if f.chunk_start_ns is None:
-                    if f.first_ns is None:
-                        f.first_ns = t_ns
-                    f.chunk_start_ns = t_ns
-                    f.chunk_start_mono = time.monotonic()
-                elif (
-                    t_ns - f.chunk_start_ns >= self._interval_ns
-                    or time.monotonic() - f.chunk_start_mono >= self._interval_s
-                ):
-                    self._flush_chunk(f, t_ns)
+                self._after_write(f, t_ns, t_ns)
             finally:
                 if in_main:
                     self._main_busy = False
@@ -363,8 +423,12 @@ class Recorder:
     # ------------------------------------------------------------------------------------------------ internals
     def _register(self, f: _OpenFile, topic: str) -> int:
         spec = get_topic(topic)
-        schema_id = f.writer.register_schema(spec.schema_name, SchemaEncoding.JSONSchema, schema_bytes(topic))
-        channel_id = f.writer.register_channel(topic, MessageEncoding.JSON, schema_id)
+        if spec.binary:
+            schema_id = f.writer.register_schema(spec.mcap_schema_name, SchemaEncoding.ROS2, schema_bytes(topic))
+            channel_id = f.writer.register_channel(topic, MessageEncoding.CDR, schema_id)
+        else:
+            schema_id = f.writer.register_schema(spec.schema_name, SchemaEncoding.JSONSchema, schema_bytes(topic))
+            channel_id = f.writer.register_channel(topic, MessageEncoding.JSON, schema_id)
         f.channels[topic] = channel_id
         f.sequences[channel_id] = 0
         return channel_id
@@ -480,6 +544,33 @@ def _raise_for_signal(signum: int) -> None:
     if signum == signal.SIGINT:
         raise KeyboardInterrupt
     raise SystemExit(128 + signum)
+
+
+def _encode(topic: str, t_ns: int, message: Mapping[str, Any]) -> bytes:
+    """One message's bytes: the topic's binary layout when it has one, else JSON."""
+    layout = get_topic(topic).layout
+    if layout is None:
+        return encode_message(t_ns, message, topic)
+    if not isinstance(message, Mapping):
+        raise RecordingError(f"{topic}: a message must be a mapping, not {type(message).__name__}")
+    return layout.from_dict(t_ns, message).tobytes()
+
+
+def _binary_layout(topic: str) -> Layout:
+    layout = get_topic(topic).layout
+    if layout is None:
+        raise RecordingError(f"{topic} is a JSON topic; write its messages one by one with Recorder.write")
+    return layout
+
+
+def _as_ns_array(t_ns: ArrayLike, topic: str) -> np.ndarray:
+    times = np.asarray(t_ns)
+    if times.ndim != 1 or not (times.size == 0 or np.issubdtype(times.dtype, np.integer)):
+        raise RecordingError(f"{topic}: t_ns must be a 1-D array of integer nanoseconds")
+    times = times.astype(np.int64, copy=False)
+    if times.size and int(times.min()) < 0:
+        raise RecordingError(f"{topic}: MCAP log times must be ≥ 0 (got {int(times.min())})")
+    return times
 
 
 def _as_ns(t_ns: Any) -> int:

@@ -63,7 +63,7 @@ def sample_messages(i: int, rate_hz: float = 200.0) -> list[tuple[str, int, dict
     gyr = [0.01 * math.cos(0.5 * t), 0.0045 * math.sin(0.3 * t), math.radians(10.0)]
     payload = bytes(((i >> (8 * k)) & 0xFF) for k in range(8))
     return [
-        ("/can/rx", t_ns, can_frame(t_ns, 0x18FF1234, payload, is_extended_id=True, channel="can0")),
+        ("/can/rx", t_ns, can_frame(t_ns, 0x18FF1234, payload, is_extended_id=True)),
         ("/imu/raw", t_ns, {"acc": acc, "gyr": gyr, "mag": [mag[0] + 3.0, mag[1] - 5.0, mag[2] + 1.0]}),
         ("/mag/calibrated", t_ns, {"mag": mag, "norm": norm}),
         (
@@ -85,7 +85,7 @@ def sample_messages(i: int, rate_hz: float = 200.0) -> list[tuple[str, int, dict
                 "quat": quat,
                 "gyro_bias": [1e-4, -2e-4, 5e-5 * math.sin(t)],
                 "covariance_diag": [1e-4, 1e-4, 2e-4, 1e-8, 1e-8, 1e-8],
-                "innovations": {"mag": [0.01 * math.sin(t), -0.02 * math.cos(t), 0.0]},
+                "innovations": {"acc": [0.01 * math.sin(t), -0.02 * math.cos(t)], "mag_heading": 0.001},
             },
         ),
         ("/tf", t_ns, frame_transform(t_ns, quat)),

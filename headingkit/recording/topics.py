@@ -9,25 +9,36 @@ fits (``foxglove.FrameTransform`` on ``/tf``, ``foxglove.Log`` on ``/log``, ``fo
 Vectors are JSON arrays ``[x, y, z]``, quaternions ``[w, x, y, z]`` (``q_nb``, body FRD → world NED), 3×3
 matrices 9 numbers in row-major order (Foxglove's JSON Schema support has no nested arrays; every object field
 also declares ``properties`` and a single ``type`` for the same reason). Units are canonical (s, rad, rad/s, m/s²,
-µT) unless the field name carries a suffix. JSON has no NaN: a non-finite float is written as ``null`` (the schemas
-type such fields as plain numbers so that Foxglove can plot them; readers must expect ``None`` there).
+µT) unless the field name carries a suffix.
+
+Encodings: the per-sample topics (``/can/rx``, ``/imu/raw``, ``/mag/calibrated``, ``/heading``, ``/ekf/state``,
+``/tf``, ``/truth/*``) are recorded in a fixed binary layout (``ros2msg`` schema + CDR, :mod:`headingkit.recording.cdr`,
+read natively by Foxglove) — written and read in whole blocks with numpy. Their JSON Schema below describes the dict
+form readers return; a float that is not available is NaN there. The other topics are JSON; JSON has no NaN, so a
+non-finite float is written as ``null`` (readers must expect ``None`` there).
 """
 
 from __future__ import annotations
 
+import base64
 import json
+from collections.abc import Mapping
 from dataclasses import dataclass
 from functools import cache
 from importlib import resources
 from typing import Any
 
+import numpy as np
+
 from headingkit.errors import RecordingError
+from headingkit.recording.cdr import Field, Layout, Struct, time_field
 
 __all__ = [
     "CALIBRATION_EVENT_KINDS",
     "TOPICS",
     "Topic",
     "get_topic",
+    "layout_for_schema",
     "schema_bytes",
 ]
 
@@ -39,12 +50,28 @@ CALIBRATION_EVENT_KINDS: tuple[str, ...] = ("triggered", "candidate", "accepted"
 
 @dataclass(frozen=True, slots=True)
 class Topic:
-    """One recorded topic: its name, schema name, JSON Schema and a one-line description."""
+    """One recorded topic: its name, MCAP schema name, JSON Schema, description and binary layout.
+
+    ``schema`` is the JSON Schema of the message's dict form — what readers return for every topic. Topics with a
+    ``layout`` (the per-sample ones) are recorded in that fixed binary layout (``ros2msg`` + CDR, see
+    :mod:`headingkit.recording.cdr`) under the layout's type name; the others as JSON under ``schema_name``.
+    """
 
     name: str
     schema_name: str
     schema: dict[str, Any]
     description: str
+    layout: Layout | None = None
+
+    @property
+    def binary(self) -> bool:
+        """Recorded as CDR (True) or JSON (False)."""
+        return self.layout is not None
+
+    @property
+    def mcap_schema_name(self) -> str:
+        """The name of the MCAP Schema record: the ROS 2 type for binary topics, else ``schema_name``."""
+        return self.layout.type_name if self.layout is not None else self.schema_name
 
 
 # ------------------------------------------------------------------------------------------------ building blocks
@@ -118,7 +145,6 @@ _SCHEMAS: dict[str, dict[str, Any]] = {
             "is_error_frame": {"type": "boolean", "description": "True for an error frame"},
             "is_remote_frame": {"type": "boolean", "description": "True for a remote transmission request"},
             "is_fd": {"type": "boolean", "description": "True for a CAN FD frame"},
-            "channel": {"type": "string", "description": "Bus / interface name"},
         },
         ["id", "is_extended_id", "dlc", "data", "is_error_frame"],
     ),
@@ -129,9 +155,8 @@ _SCHEMAS: dict[str, dict[str, Any]] = {
             "acc": _vec(3, "Specific force, m/s² (level at rest ≈ [0, 0, -9.81] in FRD)"),
             "gyr": _vec(3, "Angular rate, rad/s"),
             "mag": _vec(3, "Raw magnetic field, µT"),
-            "speed_mps": _num("Forward wheel speed, m/s (present when the vehicle has a speed source)"),
-            "temperature": _num("Sensor temperature, °C"),
-            "frame_id": {"type": "string", "description": "Frame of the vectors (default: sensor)"},
+            "speed_mps": _num("Forward wheel speed, m/s (NaN when the vehicle has no speed source)"),
+            "temperature": _num("Sensor temperature, °C (NaN when not measured)"),
         },
         ["acc", "gyr", "mag"],
     ),
@@ -172,12 +197,14 @@ _SCHEMAS: dict[str, dict[str, Any]] = {
         {
             "quat": _vec(4, "Attitude q_nb [w, x, y, z], body FRD → NED"),
             "gyro_bias": _vec(3, "Gyroscope bias, rad/s"),
-            "covariance_diag": {"type": "array", "items": {"type": "number"}, "description": "Diagonal of P"},
+            "covariance_diag": _vec(6, "Diagonal of P: attitude N, E, D (rad²), gyro bias x, y, z ((rad/s)²)"),
             "innovations": {
                 "type": "object",
-                "description": "Innovations of the last updates, by measurement name (number or vector)",
-                "properties": {},
-                "additionalProperties": {"anyOf": [{"type": "number"}, {"type": "array", "items": {"type": "number"}}]},
+                "description": "Innovations of the updates at this sample (NaN: no update)",
+                "properties": {
+                    "acc": _vec(2, "Inclination innovation [δθ_N, δθ_E], rad"),
+                    "mag_heading": _num("Magnetic heading innovation, rad"),
+                },
             },
         },
         ["quat", "gyro_bias", "covariance_diag"],
@@ -252,12 +279,137 @@ def _foxglove_schema(name: str) -> dict[str, Any]:
     return json.loads(text)
 
 
+# ------------------------------------------------------------------------------------------- binary layouts
+def _f64(name: str, count: int = 0, comment: str = "") -> Field:
+    return Field(name, "float64", count, comment=comment)
+
+
+def _bool(name: str, comment: str = "") -> Field:
+    return Field(name, "bool", comment=comment)
+
+
+CAN_DATA_BYTES = 64
+"""Bytes of ``data`` in a binary ``/can/rx`` message (CAN FD's maximum; ``dlc`` says how many are used)."""
+
+
+class CanFrameLayout(Layout):
+    """``/can/rx`` in binary: ``data`` is a zero-padded ``uint8[64]``; the dict form keeps JSON's base64 string."""
+
+    def from_dict(self, t_ns: int, message: Mapping[str, Any]) -> np.ndarray:
+        msg = {k: v for k, v in message.items() if k != "channel"}  # the bus name is not stored per frame
+        payload = base64.b64decode(msg.pop("data", ""))
+        if len(payload) > CAN_DATA_BYTES:
+            raise RecordingError(f"/can/rx: {len(payload)} data bytes, at most {CAN_DATA_BYTES}")
+        row = super().from_dict(t_ns, msg)
+        row["data"][0, : len(payload)] = np.frombuffer(payload, dtype=np.uint8)
+        return row
+
+    def to_dict(self, row: np.void) -> dict[str, Any]:
+        out = super().to_dict(row)
+        n = min(int(row["dlc"]), CAN_DATA_BYTES)
+        out["data"] = base64.b64encode(row["data"][:n].tobytes()).decode("ascii")
+        return out
+
+
+_LAYOUTS: dict[str, Layout] = {
+    "/can/rx": CanFrameLayout(
+        "headingkit/msg/CanFrame",
+        (
+            time_field(comment="reception time"),
+            Field("id", "uint32", comment="arbitration id (11 or 29 bit)"),
+            _bool("is_extended_id"),
+            _bool("is_error_frame"),
+            _bool("is_remote_frame"),
+            _bool("is_fd"),
+            Field("dlc", "uint8", comment="data length, bytes"),
+            Field("data", "uint8", CAN_DATA_BYTES, comment="payload, zero-padded to 64 bytes"),
+        ),
+    ),
+    "/imu/raw": Layout(
+        "headingkit/msg/ImuSample",
+        (
+            time_field(),
+            _f64("acc", 3, "specific force, sensor frame, m/s^2"),
+            _f64("gyr", 3, "angular rate, sensor frame, rad/s"),
+            _f64("mag", 3, "raw magnetic field, sensor frame, uT"),
+            _f64("speed_mps", comment="forward wheel speed, m/s (NaN: no speed source)"),
+            _f64("temperature", comment="sensor temperature, degC (NaN: not measured)"),
+        ),
+    ),
+    "/mag/calibrated": Layout(
+        "headingkit/msg/CalibratedMag",
+        (time_field(), _f64("mag", 3, "calibrated field, body FRD, uT"), _f64("norm", comment="|mag|, uT")),
+    ),
+    "/heading": Layout(
+        "headingkit/msg/Heading",
+        (
+            time_field(),
+            _f64("heading_deg", comment="magnetic heading, clockwise from magnetic north, [0, 360)"),
+            _f64("true_heading_deg", comment="true heading (magnetic + declination), [0, 360)"),
+            _f64("heading_sigma_deg", comment="1-sigma heading uncertainty"),
+            _f64("roll_deg"),
+            _f64("pitch_deg"),
+            Struct(
+                "flags",
+                "headingkit/msg/HeadingFlags",
+                (_bool("mag_rejected"), _bool("acc_rejected"), _bool("at_rest")),
+            ),
+        ),
+    ),
+    "/ekf/state": Layout(
+        "headingkit/msg/EkfState",
+        (
+            time_field(),
+            _f64("quat", 4, "attitude q_nb [w, x, y, z], body FRD -> NED"),
+            _f64("gyro_bias", 3, "gyroscope bias, rad/s"),
+            _f64("covariance_diag", 6, "diagonal of P: attitude N, E, D (rad^2), gyro bias x, y, z ((rad/s)^2)"),
+            Struct(
+                "innovations",
+                "headingkit/msg/EkfInnovations",
+                (_f64("acc", 2, "inclination innovation N, E, rad"), _f64("mag_heading", comment="rad")),
+            ),
+        ),
+    ),
+    "/tf": Layout(
+        "foxglove_msgs/msg/FrameTransform",
+        (
+            time_field(),
+            Field("parent_frame_id", "string", const="world"),
+            Field("child_frame_id", "string", const="base_link"),
+            Struct("translation", "geometry_msgs/msg/Vector3", (_f64("x"), _f64("y"), _f64("z"))),
+            Struct("rotation", "geometry_msgs/msg/Quaternion", (_f64("x"), _f64("y"), _f64("z"), _f64("w"))),
+        ),
+    ),
+    "/truth/pose": Layout(
+        "headingkit/msg/TruthPose",
+        (
+            time_field(),
+            _f64("quat", 4, "true attitude q_nb [w, x, y, z]"),
+            _f64("heading_deg", comment="true magnetic heading"),
+            _f64("true_heading_deg", comment="true geographic heading"),
+            _f64("roll_deg"),
+            _f64("pitch_deg"),
+            _f64("speed_mps"),
+        ),
+    ),
+    "/truth/sensor": Layout(
+        "headingkit/msg/TruthSensor",
+        (
+            time_field(),
+            _f64("gyro_bias", 3, "true gyroscope bias, rad/s"),
+            _f64("hard_iron", 3, "true hard-iron offset, uT"),
+            _bool("mag_disturbed", "external magnetic disturbance active"),
+        ),
+    ),
+}
+
+
 def _topic(name: str, schema_name: str, description: str) -> Topic:
     if schema_name.startswith("foxglove."):
         schema = _foxglove_schema(schema_name.removeprefix("foxglove."))
     else:
         schema = _SCHEMAS[schema_name]
-    return Topic(name, schema_name, schema, description)
+    return Topic(name, schema_name, schema, description, _LAYOUTS.get(name))
 
 
 #: Every topic a headingkit recording may contain, by name.
@@ -291,5 +443,17 @@ def get_topic(name: str) -> Topic:
 
 @cache
 def schema_bytes(name: str) -> bytes:
-    """The JSON Schema of topic ``name`` as compact UTF-8 bytes (what goes into the MCAP Schema record)."""
-    return json.dumps(get_topic(name).schema, separators=(",", ":"), ensure_ascii=False).encode("utf-8")
+    """What goes into topic ``name``'s MCAP Schema record: the ``ros2msg`` definition of a binary topic, else its
+    JSON Schema as compact UTF-8."""
+    topic = get_topic(name)
+    if topic.layout is not None:
+        return topic.layout.definition.encode("utf-8")
+    return json.dumps(topic.schema, separators=(",", ":"), ensure_ascii=False).encode("utf-8")
+
+
+def layout_for_schema(schema_name: str) -> Layout | None:
+    """The binary layout whose type is ``schema_name`` (None when headingkit has none by that name)."""
+    for layout in _LAYOUTS.values():
+        if layout.type_name == schema_name:
+            return layout
+    return None

@@ -12,6 +12,7 @@ import pytest
 from headingkit.config import load_config
 from headingkit.conventions import matrix_from_euler_deg
 from headingkit.pipeline import Pipeline, load_vehicle_calibration
+from headingkit.recording import get_topic
 from headingkit.simulation import simulate
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -31,6 +32,12 @@ class ListRecorder:
     def write_many(self, t_ns: int, messages: dict[str, dict[str, Any]]) -> None:
         for topic, message in messages.items():
             self.write(topic, t_ns, message)
+
+    def write_block(self, topic: str, t_ns: Any, columns: dict[str, Any]) -> None:
+        # one entry per sample, as the exact bytes the recorder would write (NaN compares equal as bytes)
+        rows = get_topic(topic).layout.encode(t_ns, columns)
+        for tn, row in zip(np.asarray(t_ns).tolist(), rows, strict=True):
+            self.messages.append((topic, tn, {"bytes": row.tobytes()}))
 
     def log(self, level: str, text: str, t_ns: int) -> None:
         self.write("/log", t_ns, {"level": level, "message": text})
@@ -66,7 +73,13 @@ def test_block_boundaries_do_not_change_any_output(vehicle: Any, drive: Any) -> 
     _, pieces = _run(vehicle, drive, cuts, many_rec)
     heading = np.concatenate([p.heading.heading_deg for p in pieces])
     assert np.array_equal(heading, whole[0].heading.heading_deg)  # bit-identical, not just close
-    assert one_rec.messages == many_rec.messages  # every recorded message, including the 1 Hz residuals
+
+    # every recorded message, including the 1 Hz residuals; blocks are written topic by topic, so the order of
+    # different topics within a block depends on the cuts, not the messages
+    def by_time(messages: list[tuple[str, int, dict[str, Any]]]) -> list[tuple[str, int, dict[str, Any]]]:
+        return sorted(messages, key=lambda m: (m[1], m[0]))
+
+    assert by_time(one_rec.messages) == by_time(many_rec.messages)
 
 
 def test_every_derived_topic_is_recorded_per_sample(vehicle: Any, drive: Any) -> None:

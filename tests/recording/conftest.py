@@ -32,7 +32,7 @@ def record_synthetic(settings: RecordingSettings) -> Callable[..., tuple[list[Pa
             for i in range(n):
                 for topic, t_ns, message in sample_messages(i):
                     rec.write(topic, t_ns, message)
-                    expected.append((topic, t_ns, with_timestamp(t_ns, message)))
+                    expected.append((topic, t_ns, with_timestamp(topic, t_ns, message)))
         return rec.paths, expected
 
     return run

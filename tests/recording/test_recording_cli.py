@@ -50,7 +50,14 @@ def test_info_text_output(recorded) -> None:
     path, _ = recorded
     result = runner.invoke(app, ["logs", "info", str(path)])
     assert result.exit_code == 0, result.output
-    for text in ("finished", "test-van", "/heading", "headingkit.Heading", "foxglove.FrameTransform", "model=full"):
+    for text in (
+        "finished",
+        "test-van",
+        "/heading",
+        "headingkit/msg/Heading",
+        "foxglove_msgs/msg/FrameTransform",
+        "model=full",
+    ):
         assert text in result.stdout
 
 

@@ -9,7 +9,7 @@ import time
 from pathlib import Path
 
 import pytest
-from recording_helpers import with_timestamp
+from recording_helpers import nan_equal, with_timestamp
 
 from headingkit.recording import info, read_messages, repair
 from headingkit.recording.synthetic import TOPICS_PER_SAMPLE, sample_messages, sample_time_ns
@@ -64,7 +64,7 @@ def _record_then_signal(tmp_path: Path, signum: int, after_samples: int) -> tupl
 
 
 def _expected(n_samples: int) -> list[tuple[str, int, dict]]:
-    return [(t, ts, with_timestamp(ts, m)) for i in range(n_samples) for t, ts, m in sample_messages(i, RATE_HZ)]
+    return [(t, ts, with_timestamp(t, ts, m)) for i in range(n_samples) for t, ts, m in sample_messages(i, RATE_HZ)]
 
 
 def test_sigkill_loses_at_most_about_one_second(tmp_path: Path) -> None:
@@ -81,7 +81,7 @@ def test_sigkill_loses_at_most_about_one_second(tmp_path: Path) -> None:
     # boundary and one that may have been written but not yet reported.
     assert sample_time_ns(last, RATE_HZ) - last_recovered_ns <= 1_000_000_000 + 2 * PERIOD_NS
     # the reader gives the same directly from the unfinished file
-    assert [(m.topic, m.t_ns, m.data) for m in read_messages(path)] == got
+    assert [(m.topic, m.t_ns, m.data) for m in read_messages(path)] == nan_equal(got)
 
 
 @pytest.mark.parametrize(("signum", "exit_code"), [(signal.SIGINT, 130), (signal.SIGTERM, 128 + signal.SIGTERM)])

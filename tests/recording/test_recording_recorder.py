@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 from mcap.reader import NonSeekingReader, make_reader
-from recording_helpers import with_timestamp
+from recording_helpers import nan_equal, with_timestamp
 
 from headingkit.errors import ConfigError, RecordingError
 from headingkit.recording import Recorder, RecordingSettings, info, read_messages, stamp
@@ -55,7 +55,7 @@ def test_every_topic_round_trips_exactly(settings: RecordingSettings) -> None:
                         "quat": [1.0, 0.0, 0.0, 0.0],
                         "gyro_bias": [1e-5, 0.0, -1e-5],
                         "covariance_diag": [1e-3] * 6,
-                        "innovations": {"mag": [0.1, 0.2, 0.3], "h": 0.1},
+                        "innovations": {"acc": [0.1, 0.2], "mag_heading": 0.1},
                     },
                 ),
                 ("/calibration/residual", {"field_strength": 48.0, "rms_residual": 0.3, "n_samples": 10}),
@@ -84,7 +84,7 @@ def test_every_topic_round_trips_exactly(settings: RecordingSettings) -> None:
             ]
             for topic, msg in items:
                 rec.write(topic, t, msg)
-                written.append((topic, t, with_timestamp(t, msg)))
+                written.append((topic, t, with_timestamp(topic, t, msg)))
             rec.log("error", f"sample {k} failed", t)
             written.append(
                 ("/log", t, {"timestamp": stamp(t), "level": 4, "message": f"sample {k} failed", "name": "headingkit"})
@@ -304,7 +304,7 @@ def test_write_many_equals_write(settings: RecordingSettings, tmp_path: Path) ->
                     for topic, t_ns, msg in sample:
                         rec.write(topic, t_ns, msg)
             files.append(rec.path)
-    assert list(read_messages(files[0])) == list(read_messages(files[1]))
+    assert list(read_messages(files[0])) == nan_equal(list(read_messages(files[1])))
     assert info(files[0]).chunk_count == info(files[1]).chunk_count
 
 

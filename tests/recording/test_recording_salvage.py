@@ -7,6 +7,7 @@ from pathlib import Path
 
 import pytest
 from mcap.reader import NonSeekingReader, make_reader
+from recording_helpers import nan_equal
 
 from headingkit.errors import RecordingError
 from headingkit.recording import info, read_messages, repair, salvage
@@ -63,7 +64,7 @@ def test_every_cut_keeps_a_prefix_of_whole_chunks(recording, tmp_path: Path) -> 
             out = repair(part, tmp_path / "fixed.mcap", overwrite=True)
             assert out.messages_written == len(got)
             assert _mcap_reads_with_crcs(out.output) == len(got)
-            assert _triples(out.output) == got
+            assert _triples(out.output) == nan_equal(got)
             assert info(out.output).finished
 
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 
 import jsonschema
+import numpy as np
 import pytest
 from jsonschema import Draft202012Validator
 
@@ -75,7 +76,10 @@ def test_contract_topics_are_all_registered() -> None:
 def test_every_schema_is_valid_json_schema(name: str) -> None:
     topic = get_topic(name)
     Draft202012Validator.check_schema(topic.schema)
-    assert json.loads(schema_bytes(name)) == topic.schema
+    if topic.layout is None:
+        assert json.loads(schema_bytes(name)) == topic.schema
+    else:
+        assert schema_bytes(name) == topic.layout.definition.encode("utf-8")
     assert topic.schema.get("title") == topic.schema_name
     assert topic.schema["properties"]["timestamp"]["properties"].keys() == {"sec", "nsec"}
 
@@ -178,3 +182,27 @@ def test_calibration_matrices_are_row_major_nine_numbers() -> None:
     jsonschema.validate(event, get_topic("/calibration/events").schema, cls=Draft202012Validator)
     with pytest.raises(ValueError, match="must be 3×3"):
         calibration_event(T_NS, "candidate", "x", calibration={"soft_iron": [[1.0, 0.0], [0.0, 1.0]]})
+
+
+def _leaves(schema: dict, prefix: str = "") -> set[str]:
+    """Dotted names of the leaf properties of a JSON Schema object (``timestamp`` counts as one leaf)."""
+    out = set()
+    for key, sub in schema.get("properties", {}).items():
+        if key != "timestamp" and sub.get("type") == "object":
+            out |= _leaves(sub, f"{prefix}{key}.")
+        else:
+            out.add(prefix + key)
+    return out
+
+
+@pytest.mark.parametrize("name", sorted(n for n, t in TOPICS.items() if t.layout is not None))
+def test_binary_layout_and_json_schema_describe_the_same_message(name: str) -> None:
+    """The binary layout is the wire form of the JSON Schema's message: same fields, and its dict form validates."""
+    topic = get_topic(name)
+    layout = topic.layout
+    fields = {n.removesuffix(".sec").removesuffix(".nanosec") for n in layout.field_names}
+    assert fields == _leaves(topic.schema)
+    rows = layout.encode(np.array([T_NS]), {})
+    message = layout.to_dict(rows[0])
+    Draft202012Validator(topic.schema).validate(message)  # NaN (a float left out) is a JSON Schema "number"
+    assert message["timestamp"] == stamp(T_NS)
