@@ -91,6 +91,51 @@ def norm3_v(v: FloatArray) -> FloatArray:
     return np.sqrt(v[:, 0] * v[:, 0] + v[:, 1] * v[:, 1] + v[:, 2] * v[:, 2])
 
 
+# The two forms of the prefix chain give the same numbers (the same products and sums per sample); the scalar one
+# (one Python product per sample) is cheaper than the grid (one numpy product per block slot) for few samples.
+_CHAIN_SCALAR_PER_SLOT = 12
+
+
+def _chain_grid(
+    increments: FloatArray, row: np.ndarray, pos: np.ndarray, n_rows: int, width: int, carried: FloatArray
+) -> tuple[FloatArray, FloatArray]:
+    """Prefixes ``P_k`` (n, 4) and each row's last prefix (n_rows, 4): a (row, slot) grid chained slot by slot,
+    padding slots are exact identities."""
+    grid_q = np.tile(IDENTITY, (n_rows, width, 1))
+    grid_q[0, 0] = carried
+    grid_q[row, pos] = increments
+    for m in range(1, width):
+        grid_q[:, m] = qmul_v(grid_q[:, m - 1], grid_q[:, m])
+    return grid_q[row, pos], grid_q[:, -1].copy()
+
+
+def _chain_scalar(
+    increments: FloatArray, row: np.ndarray, n_rows: int, carried: FloatArray
+) -> tuple[FloatArray, FloatArray]:
+    """:func:`_chain_grid` sample by sample on Python floats (the grid's products with padding identities are
+    exact, so skipping them changes nothing)."""
+    out = []
+    ends: list[tuple[float, float, float, float]] = [tuple(carried.tolist())]  # type: ignore[list-item]
+    pw, px, py, pz = ends[0]
+    current = 0
+    for r_k, (qw, qx, qy, qz) in zip(row.tolist(), increments.tolist(), strict=True):
+        if r_k != current:
+            ends[current] = (pw, px, py, pz)
+            ends.append((1.0, 0.0, 0.0, 0.0))
+            current = r_k
+            pw, px, py, pz = 1.0, 0.0, 0.0, 0.0
+        pw, px, py, pz = (
+            pw * qw - px * qx - py * qy - pz * qz,
+            pw * qx + px * qw + py * qz - pz * qy,
+            pw * qy - px * qz + py * qw + pz * qx,
+            pw * qz + px * qy - py * qx + pz * qw,
+        )
+        out.append((pw, px, py, pz))
+    ends[current] = (pw, px, py, pz)
+    prefix = np.array(out, dtype=float).reshape(-1, 4)
+    return prefix, np.array(ends, dtype=float).reshape(n_rows, 4)
+
+
 @dataclass(slots=True)
 class BlockCarry:
     """The open (not yet updated) block carried between calls."""
@@ -175,13 +220,12 @@ def preintegrate(
     n_rows = int(row[-1]) + 1 if n else 1
     width = int(pos.max()) + 1 if n else 1
 
-    # Prefix quaternions, chained strictly in sample order (padding slots are exact identities).
-    grid_q = np.tile(IDENTITY, (n_rows, width, 1))
-    grid_q[0, 0] = carry.prefix
-    grid_q[row, pos] = qexp_v(gyr * dt_used[:, None])
-    for m in range(1, width):
-        grid_q[:, m] = qmul_v(grid_q[:, m - 1], grid_q[:, m])
-    prefix = grid_q[row, pos]
+    # Prefix quaternions, chained strictly in sample order.
+    increments = qexp_v(gyr * dt_used[:, None])
+    if n < _CHAIN_SCALAR_PER_SLOT * width:
+        prefix, row_prefix = _chain_scalar(increments, row, n_rows, carry.prefix)
+    else:
+        prefix, row_prefix = _chain_grid(increments, row, pos, n_rows, width, carry.prefix)
     r = rotmat_v(prefix)
 
     x = np.zeros((n, N_FEATURES))
@@ -226,7 +270,7 @@ def preintegrate(
         row=row,
         prefix=prefix,
         cumsum=grid_x[row, pos],
-        row_prefix=grid_q[:, -1].copy(),
+        row_prefix=row_prefix,
         row_sums=grid_x[:, -1].copy(),
         time_error=time_error,
         gap=gap,
