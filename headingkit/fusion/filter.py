@@ -339,7 +339,7 @@ class HeadingFilter:
     ) -> None:
         c, r = self._coef, pre.row
         qs, b = row_q[r], row_b[r]
-        rs = pi.rotmat_v(qs)
+        rs = pi.rotmat_v(row_q)[r]  # one matrix per block, gathered (elementwise: the same numbers)
         am = pre.cumsum[:, pi.A_MAT].reshape(-1, 3, 3)
         # G = R_s A_k (fixed summation order), δ = −G b
         gmat = np.empty_like(am)
