@@ -7,8 +7,7 @@ Run: ``python benchmarks/bench_replay.py [--minutes 60]``. A simulated drive at 
 * replay: :func:`headingkit.offline.replay` (read + copy raw topics + pipeline + record derived topics);
 * live: the same samples through :class:`~headingkit.pipeline.Pipeline` in live-sized blocks (10 samples = 50 ms,
   as ``run`` polls) recording to MCAP, and without recording;
-* where time goes: reading/decoding the log, the pipeline's numeric work alone, and the JSON encoding of the
-  recorded messages.
+* where time goes: reading the log's tables, the pipeline's numeric work alone.
 
 Throughput is per sample and scales linearly, so ``--minutes 10`` gives the 1-hour figure within a few percent.
 """
@@ -20,17 +19,13 @@ import tempfile
 import time
 from pathlib import Path
 
-import numpy as np
-
 from headingkit.calibration import Calibration
-from headingkit.canbus import drive_frames
+from headingkit.canbus import drive_frames, frames_to_columns
 from headingkit.commands.run import simulation_epoch
 from headingkit.config import load_config
 from headingkit.offline import load_drive, replay
 from headingkit.pipeline import Pipeline, data_decimal_year
-from headingkit.recording import Recorder, RecordingSettings, read_messages
-from headingkit.recording.encoding import encode_message, stamp
-from headingkit.recording.messages import can_frame
+from headingkit.recording import Recorder, RecordingSettings, read_tables
 from headingkit.session import TruthWriter
 from headingkit.simulation import simulate
 
@@ -51,14 +46,15 @@ def make_log(directory: Path, minutes: float) -> tuple[list[Path], object]:
         pipe = Pipeline(config, cal, recorder=rec, persist=False)
         truth = TruthWriter(drive, t0)
         fi = 0
-        block = 2000
+        block = 200  # 1 s: the chunks of a live recording
         for i in range(0, len(drive.t), block):
             t = drive.t[i : i + block] + t0
-            while fi < len(frames) and frames[fi].timestamp <= t[-1]:
-                m = frames[fi]
-                tn = round(m.timestamp * 1e9)
-                rec.write("/can/rx", tn, can_frame(tn, m.arbitration_id, m.data, is_extended_id=m.is_extended_id))
-                fi += 1
+            fj = fi
+            while fj < len(frames) and frames[fj].timestamp <= t[-1]:
+                fj += 1
+            if fj > fi:
+                rec.write_block("/can/rx", *frames_to_columns(frames[fi:fj]))
+                fi = fj
             sl = slice(i, i + block)
             pipe.process(t, drive.gyr[sl], drive.acc[sl], drive.mag[sl], drive.speed_mps[sl])
             truth.write(rec, t)
@@ -79,14 +75,16 @@ def main() -> None:
         cal = Calibration.load(config.calibration_path)  # type: ignore[attr-defined]
 
         t = time.perf_counter()
-        n_msgs = sum(1 for _ in read_messages(files))
+        tables = read_tables(files, ["/imu/raw", "/mag/calibrated", "/heading", "/ekf/state", "/tf", "/can/rx",
+                                     "/truth/pose", "/truth/sensor"])  # fmt: skip
+        n_msgs = sum(len(tab) for tab in tables.values())
         read_s = time.perf_counter() - t
         t = time.perf_counter()
         drive = load_drive(files, config)  # type: ignore[arg-type]
         load_s = time.perf_counter() - t
         n = len(drive)
         print(f"samples {n:,}; messages {n_msgs:,}")
-        print(f"  read + JSON-decode every message : {read_s:7.2f} s  {n / read_s:10,.0f} samples/s")
+        print(f"  read_tables, every per-sample topic: {read_s:7.2f} s  {n / read_s:10,.0f} samples/s")
         print(f"  load_drive (/imu/raw,/heading,/truth/pose): {load_s:7.2f} s  {n / load_s:10,.0f} samples/s")
 
         res = replay(files, config, cal, d / "replayed.mcap")  # type: ignore[arg-type]
@@ -109,29 +107,7 @@ def main() -> None:
                 wall = time.perf_counter() - t
             print(f"pipeline, {label:30s}: {wall:7.2f} s  {n / wall:10,.0f} samples/s")
 
-        # JSON encoding of the five per-sample derived messages (what the recorder does per sample)
-        k = min(n, 20_000)
-        q = [1.0, 0.0, 0.0, 0.0]
-        t = time.perf_counter()
-        for i in range(k):
-            tn = 1_700_000_000_000_000_000 + i * 5_000_000
-            ts = stamp(tn)
-            v = [0.1 * i, 0.2, 0.3]
-            encode_message(tn, {"timestamp": ts, "acc": v, "gyr": v, "mag": v})
-            encode_message(tn, {"timestamp": ts, "mag": v, "norm": 50.0})
-            encode_message(tn, {"timestamp": ts, "heading_deg": 1.0, "true_heading_deg": 2.0, "heading_sigma_deg": 0.1,
-                                "roll_deg": 0.0, "pitch_deg": 0.0,
-                                "flags": {"mag_rejected": False, "acc_rejected": False, "at_rest": False}})  # fmt: skip
-            encode_message(tn, {"timestamp": ts, "quat": q, "gyro_bias": v, "covariance_diag": [0.1] * 9,
-                                "innovations": {"acc": v, "mag_heading": 0.0}})  # fmt: skip
-            encode_message(tn, {"timestamp": ts, "parent_frame_id": "ned", "child_frame_id": "body",
-                                "translation": {"x": 0, "y": 0, "z": 0},
-                                "rotation": {"w": 1.0, "x": 0.0, "y": 0.0, "z": 0.0}})  # fmt: skip
-        enc = (time.perf_counter() - t) / k
-        print(f"JSON encode of the 5 derived messages per sample: {1e6 * enc:6.1f} µs/sample "
-              f"(alone caps recording at {1 / enc:,.0f} samples/s)")  # fmt: skip
         print(f"target: ≥ 100,000 samples/s end to end; replay reached {res.samples_per_s:,.0f} samples/s")
-        _ = np
 
 
 class _Null:

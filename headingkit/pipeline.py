@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import dataclasses
 import datetime as _dt
-import itertools
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -160,6 +159,7 @@ class Pipeline:
         self.counters = PipelineCounters()
         self.last: dict[str, Any] = {}
         self._residual_window: float | None = None
+        self._t_last: float | None = None
         self.earth: EarthField | None = None
         self.fusion_settings: FusionSettings | None = None
         self._filter: HeadingFilter | None = None
@@ -236,23 +236,24 @@ class Pipeline:
             self.start(float(t_arr[0]))
         gyr, acc, mag = (np.asarray(v, dtype=float).reshape(-1, 3) for v in (gyr, acc, mag))
         speed = None if speed_mps is None else np.asarray(speed_mps, dtype=float)
-        # Split at whole RESIDUAL_WINDOW_S of data time: the residual statistics are recorded there, from the
-        # monitor's state at that instant, whatever the block size (results do not depend on the split).
+        # The residual statistics are recorded at each whole RESIDUAL_WINDOW_S of data time, from the monitor's
+        # state at that instant, whatever the block size (results do not depend on the split).
         window = np.floor(t_arr / RESIDUAL_WINDOW_S)
-        cuts = [0, *(np.flatnonzero(np.diff(window) != 0) + 1).tolist(), len(t_arr)]
-        parts = []
-        for i, j in itertools.pairwise(cuts):
-            if self._residual_window is not None and window[i] != self._residual_window:
-                self._record_residual()
-            self._residual_window = float(window[i])
-            sl = slice(i, j)
-            parts.append(
-                self._process_segment(t_arr[sl], gyr[sl], acc[sl], mag[sl], None if speed is None else speed[sl])
-            )
-        return parts[0] if len(parts) == 1 else BlockOutput.concatenate(parts)
+        if self._residual_window is not None and window[0] != self._residual_window:
+            self._record_residual(self._t_last)
+        marks = (np.flatnonzero(np.diff(window) != 0) + 1).tolist()
+        self._residual_window = float(window[-1])
+        self._t_last = float(t_arr[-1])
+        return self._process_block(t_arr, gyr, acc, mag, speed, marks)
 
-    def _process_segment(
-        self, t: FloatArray, gyr: FloatArray, acc: FloatArray, mag: FloatArray, speed: FloatArray | None
+    def _process_block(
+        self,
+        t: FloatArray,
+        gyr: FloatArray,
+        acc: FloatArray,
+        mag: FloatArray,
+        speed: FloatArray | None,
+        marks: list[int],
     ) -> BlockOutput:
         g, a, m = self.to_body(gyr), self.to_body(acc), self.to_body(mag)
         cal_before = self.calibration
@@ -263,6 +264,8 @@ class Pipeline:
             heading_filter=self.filter,
             chunk=FILTER_CHUNK,
             speed_mps=speed,
+            marks=marks,
+            on_mark=lambda k, _: self._record_residual(float(t[k - 1])),
         )  # fmt: skip
         out = BlockOutput(
             t=t,
@@ -381,11 +384,12 @@ class Pipeline:
         for t_swap, cal in run.swaps:
             rec.attach_calibration(cal, round(t_swap * 1e9))
 
-    def _record_residual(self) -> None:
-        """``/calibration/residual``: the recalibration monitor's residual statistics over its level window."""
-        if self.recorder is None or self._recalibrator is None or not self.last:
+    def _record_residual(self, t_last: float | None) -> None:
+        """``/calibration/residual`` at the last sample ``t_last`` (s) of a window: the recalibration monitor's
+        residual statistics over its level window."""
+        if self.recorder is None or self._recalibrator is None or t_last is None:
             return
-        tn = round(self.last["t"] * 1e9)
+        tn = round(t_last * 1e9)
         stats = self._recalibrator.monitor.window_stats()
         msg: dict[str, Any] = {"timestamp": stamp(tn), "state": self._recalibrator.state}
         msg.update({k: v for k, v in stats.items() if not (isinstance(v, float) and math.isnan(v))})

@@ -11,6 +11,7 @@ the live loop sample by sample — proven in ``tests/recal``.
 
 from __future__ import annotations
 
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -86,6 +87,8 @@ def run_with_recalibration(
     heading_filter: HeadingFilter | None = None,
     chunk: int = 512,
     speed_mps: ArrayLike | None = None,
+    marks: Sequence[int] = (),
+    on_mark: Callable[[int, Recalibrator], None] | None = None,
 ) -> RecalRun:
     """Run fusion + recalibration over a drive; arrays (N,) / (N, 3) body FRD, ``mag`` raw (µT).
 
@@ -101,6 +104,9 @@ def run_with_recalibration(
         chunk: samples per filter call between recalibrator decisions (performance only; results do not depend
             on it).
         speed_mps: (N,) forward (wheel) speed, m/s, NaN where unknown; None when the vehicle has no speed source.
+        marks, on_mark: ``on_mark(k, recalibrator)`` is called for each sample index k in ``marks`` (increasing)
+            just before the recalibrator sees sample k — its state is then exactly the live state after sample
+            k − 1 (e.g. to record the monitor's statistics at whole seconds without splitting the run).
     """
     t_arr = np.asarray(t, dtype=float)
     g, a, m = (np.asarray(v, dtype=float) for v in (gyr, acc, mag))
@@ -119,6 +125,8 @@ def run_with_recalibration(
     swaps: list[tuple[float, CalibrationLike]] = []
     pieces: list[HeadingResult] = []
     force = recal.forcing  # the hint for the first sample: whatever the recalibrator's state implies
+    pending_marks = [int(k) for k in marks if 0 <= int(k) < n]
+    mark_i = 0
     i = 0
     while i < n:
         j = min(n, i + max(1, chunk))
@@ -133,15 +141,20 @@ def run_with_recalibration(
         live_coverage = recal.coverage if recal.settings.enabled else None
         k = i
         while k < j:
-            quiet = recal.quiet_samples(t_arr[k:j])
+            while mark_i < len(pending_marks) and pending_marks[mark_i] <= k:
+                if pending_marks[mark_i] == k and on_mark is not None:
+                    on_mark(k, recal)
+                mark_i += 1
+            until = min(j, pending_marks[mark_i]) if mark_i < len(pending_marks) else j
+            quiet = recal.quiet_samples(t_arr[k:until])
             if quiet:  # the decimated monitor ignores these samples: the live state holds over them
                 state_code[k : k + quiet] = STATE_CODES[recal.state]
                 forced[k : k + quiet] = force
                 if live_coverage is not None:
                     coverage[k : k + quiet] = live_coverage
                 k += quiet
-                if k >= j:
-                    break
+                if k >= until:
+                    continue
             ok = not bool(res.acc_rejected[k - i])
             u = recal.step(float(t_arr[k]), m[k], a[k], dynamics_ok=ok, quat_nb=res.quat[k - i])
             state_code[k] = STATE_CODES[u.state]

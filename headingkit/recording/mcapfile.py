@@ -265,6 +265,7 @@ def read_chunk(f: BinaryIO, ref: ChunkRef, path: Path) -> list[tuple[int, int, i
 
 _MESSAGE_HEAD_SIZE = 9 + _MSG.size  # opcode, length, channel, sequence, log time, publish time
 _INDEX_HEAD = struct.Struct("<BQHI")
+_MESSAGE_HEAD = struct.Struct("<BQH")  # opcode, record length, channel id
 
 
 def read_chunk_columns(
@@ -337,18 +338,21 @@ def _payloads(buf: np.ndarray, offsets: np.ndarray, channel_id: int, size: int) 
         return np.empty((0, size), dtype=np.uint8)
     if int(offsets.min()) < 0 or int(offsets.max()) + stride > buf.shape[0]:
         raise _Corrupt("message index points outside its chunk")
-    heads = buf[offsets[:, None] + np.arange(11)]  # opcode, record length (u64), channel id (u16)
-    lengths = heads[:, 1:9].copy().view("<u8")[:, 0]
-    channels = heads[:, 9:11].copy().view("<u2")[:, 0]
-    if not (np.all(heads[:, 0] == Opcode.MESSAGE) and np.all(channels == channel_id)):
-        raise _Corrupt("message index points at other records")
-    if not np.all(lengths == stride - 9):
-        bad = int(lengths[lengths != stride - 9][0]) - _MSG.size
-        raise _Corrupt(f"a message of channel {channel_id} has {bad} bytes, its layout {size}")
     start = int(offsets[0])
     if np.all(np.diff(offsets) == stride):  # back-to-back records (one written block): a reshape, no gather
-        return buf[start : start + n * stride].reshape(n, stride)[:, _MESSAGE_HEAD_SIZE:].copy()
-    return buf[(offsets + _MESSAGE_HEAD_SIZE)[:, None] + np.arange(size)]
+        records = buf[start : start + n * stride].reshape(n, stride)
+    else:
+        records = buf[offsets[:, None] + np.arange(stride)]
+    # every record must be a Message of this channel with this channel's payload size
+    expected = _MESSAGE_HEAD.pack(Opcode.MESSAGE, stride - 9, channel_id)
+    heads = records[:, : len(expected)]
+    if not np.array_equal(heads, np.broadcast_to(np.frombuffer(expected, dtype=np.uint8), heads.shape)):
+        bad = np.flatnonzero(np.any(heads != np.frombuffer(expected, dtype=np.uint8), axis=1))[0]
+        op, length, cid = _MESSAGE_HEAD.unpack(heads[bad].tobytes())
+        if op != Opcode.MESSAGE or cid != channel_id:
+            raise _Corrupt("message index points at other records")
+        raise _Corrupt(f"a message of channel {channel_id} has {length - _MSG.size} bytes, its layout {size}")
+    return records[:, _MESSAGE_HEAD_SIZE:].copy()
 
 
 # ----------------------------------------------------------------------------------------------- summary path
