@@ -10,6 +10,7 @@ chunk builder); when a future mcap release changes them, :class:`FastWriter` fal
 
 from __future__ import annotations
 
+import functools
 import struct
 from typing import Any
 
@@ -54,6 +55,20 @@ class _MessageIndex:
         stream.write4(len(entries))
         stream.write(entries)
         stream.finish_record()
+
+
+@functools.cache
+def _record_template(channel_id: int, size: int) -> tuple[np.dtype[Any], np.ndarray]:
+    """The packed dtype of a Message record with a ``size``-byte payload, and a record with its constant head."""
+    record = np.dtype(
+        [("op", "u1"), ("len", "<u8"), ("ch", "<u2"), ("seq", "<u4"), ("lt", "<u8"), ("pt", "<u8"),
+         ("data", "u1", (size,))]
+    )  # fmt: skip
+    head = np.zeros(1, dtype=record)
+    head["op"] = _MESSAGE_OPCODE
+    head["len"] = _MESSAGE_FIXED + size
+    head["ch"] = channel_id
+    return record, head
 
 
 class FastWriter(Writer):
@@ -176,14 +191,8 @@ class FastWriter(Writer):
                 super().add_message(channel_id, t, rows[i].tobytes(), t, first_sequence + i)
             return
         stats, builder, chunk_size, finalize = fast
-        record = np.dtype(
-            [("op", "u1"), ("len", "<u8"), ("ch", "<u2"), ("seq", "<u4"), ("lt", "<u8"), ("pt", "<u8"),
-             ("data", "u1", (size,))]
-        )  # fmt: skip
-        out = np.empty(n, dtype=record)
-        out["op"] = _MESSAGE_OPCODE
-        out["len"] = _MESSAGE_FIXED + size
-        out["ch"] = channel_id
+        record, head = _record_template(channel_id, size)
+        out = np.repeat(head, n)
         out["seq"] = np.arange(first_sequence, first_sequence + n, dtype=np.uint32)
         out["lt"] = log_times
         out["pt"] = log_times

@@ -137,6 +137,17 @@ class Layout:
         self.size = self.dtype.itemsize
         self.field_names = tuple(names)
         self.definition = self._definition()
+        # the row every encoded message starts from: header, constants, NaN floats, zero integers
+        template = np.zeros(1, dtype=self.dtype)
+        template["_cdr"] = CDR_HEADER
+        for name, value in self._consts.items():
+            template[name] = value
+        self._zero = template.copy()
+        for name in names:
+            if template.dtype[name].base.kind == "f":
+                template[name] = np.nan
+        self._template = template
+        self._has_time = "timestamp.sec" in names
 
     # --------------------------------------------------------------------------------------------- schema text
     def _definition(self) -> str:
@@ -172,11 +183,7 @@ class Layout:
     # ---------------------------------------------------------------------------------------------- encoding
     def empty(self, n: int) -> np.ndarray:
         """``n`` rows with the header and constants set, numbers zero."""
-        rows = np.zeros(n, dtype=self.dtype)
-        rows["_cdr"] = CDR_HEADER
-        for name, value in self._consts.items():
-            rows[name] = value
-        return rows
+        return np.repeat(self._zero, n)
 
     def encode(self, t_ns: np.ndarray, columns: Mapping[str, Any]) -> np.ndarray:
         """Rows for log times ``t_ns`` (int ns) from ``columns`` (field name → (N,) or (N, count) array).
@@ -187,15 +194,14 @@ class Layout:
             RecordingError: an unknown field or a column of the wrong shape.
         """
         t = np.asarray(t_ns, dtype=np.int64)
-        rows = self.empty(t.shape[0])
-        for name in self.field_names:
-            if rows.dtype[name].base.kind == "f":
-                rows[name] = np.nan
-        if "timestamp.sec" in self.dtype.names and "timestamp.sec" not in columns:
-            rows["timestamp.sec"] = t // 1_000_000_000
-            rows["timestamp.nanosec"] = t % 1_000_000_000
+        rows = np.repeat(self._template, t.shape[0])
+        if self._has_time and "timestamp.sec" not in columns:
+            sec, nsec = np.divmod(t, 1_000_000_000)
+            rows["timestamp.sec"] = sec
+            rows["timestamp.nanosec"] = nsec
+        fields = self.dtype.fields
         for name, values in columns.items():
-            if name not in self.dtype.names or name in self._consts:
+            if name not in fields or name in self._consts or name == "_cdr":
                 raise RecordingError(f"{self.type_name} has no field {name!r}; fields: {', '.join(self.field_names)}")
             try:
                 rows[name] = values
