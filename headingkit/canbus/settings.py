@@ -193,7 +193,11 @@ class CanSettings:
         max_mag_ut: decoded field components beyond this are out of range, µT, default 5000.
         max_speed_mps: decoded speeds with a larger magnitude are out of range, m/s, default 100 (360 km/h).
         reconnect_max_s: longest back-off between reconnection attempts after the bus is lost, s, default 10.
-        queue_size: samples buffered between the receive thread and the consumer, default 10 000.
+        queue_size: samples buffered between the receive thread and the consumer (as 4 frames each), default
+            10 000.
+        receive_batch_ms: the receive thread takes frames off the bus in bursts this often, ms, default 20 (one
+            wake-up per burst instead of one per frame — at 600 frames/s most of python-can's receive cost; the
+            driver buffers the frames meanwhile, adding at most this latency). 0: wake per frame.
     """
 
     interface: str = "socketcan"
@@ -212,6 +216,7 @@ class CanSettings:
     max_speed_mps: float = 100.0
     reconnect_max_s: float = 10.0
     queue_size: int = 10_000
+    receive_batch_ms: float = 20.0
 
     def __post_init__(self) -> None:
         if not self.interface:
@@ -227,6 +232,7 @@ class CanSettings:
         _check_range("CanSettings", "max_speed_mps", self.max_speed_mps, 1.0, 1000.0)
         _check_range("CanSettings", "reconnect_max_s", self.reconnect_max_s, 0.01, 600.0)
         _check_range("CanSettings", "queue_size", self.queue_size, 10, 10_000_000)
+        _check_range("CanSettings", "receive_batch_ms", self.receive_batch_ms, 0.0, 1000.0)
         if self.mag is None:
             object.__setattr__(self, "mag", default_mag(self.profile))
         for name in ("gyro", "accel", "mag"):

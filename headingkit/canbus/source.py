@@ -8,9 +8,10 @@ All three run frames through the same path — :class:`ImuDecoder` = :class:`~he
             ...
         source.status()                             # counters, stale sensors, bus state
 
-Live: frames are decoded in the notifier's thread and handed over through a bounded queue (oldest dropped and
-counted when the consumer falls behind). When the bus fails (``on_error``), the source reconnects with exponential
-back-off up to ``reconnect_max_s`` while the iterator keeps waiting; ``status()["state"]`` shows ``reconnecting``.
+Live: the notifier's thread only queues the frames (taken off the bus in bursts, see :class:`BurstReceiver`); the
+consumer decodes them block by block in its own thread (oldest frame dropped and counted when it falls behind).
+When the bus fails (``on_error``), the source reconnects with exponential back-off up to ``reconnect_max_s`` while
+the iterator keeps waiting; ``status()["state"]`` shows ``reconnecting``.
 """
 
 from __future__ import annotations
@@ -20,7 +21,6 @@ import dataclasses
 import itertools
 import math
 import os
-import queue
 import socket
 import threading
 import time
@@ -71,68 +71,69 @@ class ImuDecoder:
 
 
 class ImuListener(can.Listener):
-    """A python-can listener that decodes frames into samples and queues them for the consumer.
+    """The python-can listener of a live source: hands every frame to the consumer, decoding nothing.
 
-    Args:
-        imu: the :class:`ImuDecoder` (used only from the notifier's thread).
-        samples: the hand-over queue.
-        block: wait for room in a full queue (simulation: lossless back-pressure) instead of dropping the oldest
-            sample (live buses cannot wait).
+    The notifier's thread only appends the frame to ``inbox`` (a deque; the consumer decodes whole blocks of frames
+    in its own thread, where the decoder runs warm instead of once per wake-up). A live bus cannot wait: when the
+    consumer falls behind by ``max_frames``, the oldest frame is dropped and counted. With ``block=True``
+    (simulation) the listener waits for room instead — lossless back-pressure on the emitter.
     """
 
-    def __init__(
-        self,
-        imu: ImuDecoder,
-        samples: queue.Queue[ImuSample],
-        *,
-        block: bool = False,
-        frames: collections.deque[can.Message] | None = None,
-    ) -> None:
-        self.imu = imu
-        self.samples = samples
+    def __init__(self, *, max_frames: int, block: bool = False) -> None:
+        self.inbox: collections.deque[can.Message] = collections.deque()
+        self.max_frames = max_frames
         self.block = block
-        self.frames = frames
         self.dropped = 0
         self.bus_errors = 0
         self.listener_errors = 0
         self.last_error: str = ""
         self.failed = threading.Event()
+        self.arrived = threading.Event()  # set when a frame lands in an empty inbox
+        self.room = threading.Event()  # set by the consumer after draining (block mode)
         self._stopped = threading.Event()
 
     def on_message_received(self, msg: can.Message) -> None:
-        if self.frames is not None:
-            self.frames.append(msg)
+        inbox = self.inbox
+        if len(inbox) >= self.max_frames:
+            if self.block:
+                while len(inbox) >= self.max_frames and not self._stopped.is_set():
+                    self.room.clear()
+                    self.room.wait(0.05)
+            else:
+                try:
+                    inbox.popleft()
+                    self.dropped += 1
+                except IndexError:
+                    pass
+        was_empty = not inbox
+        inbox.append(msg)
+        if was_empty:
+            self.arrived.set()
+
+    def take(self) -> list[can.Message]:
+        """Every frame received so far, in order (consumer side)."""
+        inbox = self.inbox
+        out = []
         try:
-            sample = self.imu.feed(msg)
-        except Exception as err:  # a decoder bug must not kill the receive thread: count it, keep going
-            self.listener_errors += 1
-            self.last_error = f"decoder: {type(err).__name__}: {err}"
-            return
-        if sample is None:
-            return
-        while True:
-            try:
-                self.samples.put(sample, block=self.block, timeout=0.1 if self.block else None)
-                return
-            except queue.Full:
-                if self._stopped.is_set():
-                    return
-                if not self.block:
-                    try:
-                        self.samples.get_nowait()
-                        self.dropped += 1
-                    except queue.Empty:
-                        pass
+            while True:
+                out.append(inbox.popleft())
+        except IndexError:
+            pass
+        if self.block:
+            self.room.set()
+        return out
 
     def on_error(self, exc: Exception) -> None:
         """Called by the notifier when receiving failed: the bus is considered lost."""
         self.bus_errors += 1
         self.last_error = f"bus: {type(exc).__name__}: {exc}"
         self.failed.set()
+        self.arrived.set()  # wake the consumer so that it reconnects now
         self._stopped.wait(0.05)  # the notifier retries recv immediately; do not spin
 
     def stop(self) -> None:
         self._stopped.set()
+        self.room.set()
 
 
 def bus_fix_hint(settings: CanSettings) -> str:
@@ -165,6 +166,47 @@ def open_bus(settings: CanSettings, **kwargs: Any) -> can.BusABC:
         raise SourceError(f"cannot open {where}: {type(err).__name__}: {err}; {bus_fix_hint(settings)}") from err
 
 
+class BurstReceiver:
+    """What the Notifier reads from: the bus, taken in bursts (one wake-up per ``interval_s``, not per frame).
+
+    ``recv`` hands out the frames of the current burst; when it is used up, it waits for the rest of the interval
+    (the driver — socketcan's socket buffer, the virtual bus's queue — keeps the frames meanwhile), drains every
+    frame waiting without blocking, and blocks on the bus only when none came (an idle bus costs no wake-ups).
+    Errors of the bus propagate to the Notifier as they would from the bus itself.
+    """
+
+    MAX_BURST = 4096
+
+    def __init__(self, bus: can.BusABC, interval_s: float) -> None:
+        self.bus = bus
+        self.interval_s = interval_s
+        self.channel_info = getattr(bus, "channel_info", "")
+        self._pending: collections.deque[can.Message] = collections.deque()
+        self._next = time.monotonic()
+
+    def fileno(self) -> int:
+        raise NotImplementedError  # the Notifier then uses its receive thread (asyncio would bypass the bursts)
+
+    def recv(self, timeout: float | None = None) -> can.Message | None:
+        pending = self._pending
+        if pending:
+            return pending.popleft()
+        now = time.monotonic()
+        wait = self._next - now
+        if wait > 0.0:
+            time.sleep(wait if timeout is None else min(wait, timeout))
+        self._next = max(now, self._next) + self.interval_s
+        bus = self.bus
+        while len(pending) < self.MAX_BURST:
+            msg = bus.recv(0.0)
+            if msg is None:
+                break
+            pending.append(msg)
+        if pending:
+            return pending.popleft()
+        return bus.recv(timeout)
+
+
 class CanSource:
     """An iterator of :class:`ImuSample` from a live bus, a replay or a simulation (use the ``open_*`` functions).
 
@@ -191,7 +233,6 @@ class CanSource:
         self._bus_factory = bus_factory
         self._frames = iter(frames) if frames is not None else None
         self._emitter = emitter
-        self._queue: queue.Queue[ImuSample] = queue.Queue(maxsize=imu.settings.queue_size)
         self._listener: ImuListener | None = None
         self._notifier: can.Notifier | None = None
         self._block = block
@@ -208,8 +249,11 @@ class CanSource:
     def _connect(self, *, first: bool) -> None:
         bus = self._bus_factory()  # raises SourceError (first time: to the caller)
         self.bus = bus
-        self._listener = ImuListener(self.imu, self._queue, block=self._block, frames=self._raw)
-        self._notifier = can.Notifier(bus, [self._listener], timeout=0.1)
+        # queue_size samples of the busiest profile (gyro, accel, mag, speed frames per sample)
+        self._listener = ImuListener(max_frames=4 * self.imu.settings.queue_size, block=self._block)
+        batch_s = self.imu.settings.receive_batch_ms / 1000.0
+        reader: Any = BurstReceiver(bus, batch_s) if batch_s > 0.0 else bus
+        self._notifier = can.Notifier(reader, [self._listener], timeout=0.1)
         self._state = "running"
         if not first:
             self.reconnects += 1
@@ -282,7 +326,8 @@ class CanSource:
             raise SourceError(f"simulation emitter failed: {em.error}") from em.error
         last = self.imu.assembler.last_gyro_t
         # Every frame was sent; finished once the last gyro frame has been decoded (or the bus went quiet).
-        return self._queue.empty() and (last >= em.last_timestamp or self.imu.decoder.counters.frames >= em.sent)
+        queued = self._listener is not None and bool(self._listener.inbox)
+        return not queued and (last >= em.last_timestamp or self.imu.decoder.counters.frames >= em.sent)
 
     def read(self, timeout_s: float = 0.1) -> list[ImuSample]:
         """Samples available now, waiting up to ``timeout_s`` for the first; ``[]`` on timeout.
@@ -303,18 +348,29 @@ class CanSource:
                 self._state = "ended"
             return out
         self._supervise()
+        listener = self._listener
+        if listener is None:
+            time.sleep(timeout_s)
+            return []
+        if not listener.inbox and timeout_s > 0.0:
+            listener.arrived.wait(timeout_s)
+        listener.arrived.clear()
+        frames = listener.take()
+        if self._raw is not None:
+            self._raw.extend(frames)
         out = []
-        try:
-            out.append(self._queue.get(timeout=timeout_s))
-        except queue.Empty:
-            if self._simulation_finished():
-                self._state = "ended"
-            return out
-        while True:
+        feed = self.imu.feed
+        for msg in frames:
             try:
-                out.append(self._queue.get_nowait())
-            except queue.Empty:
-                break
+                sample = feed(msg)
+            except Exception as err:  # a decoder bug must not stop the heading: count it, keep going
+                listener.listener_errors += 1
+                listener.last_error = f"decoder: {type(err).__name__}: {err}"
+                continue
+            if sample is not None:
+                out.append(sample)
+        if not out and self._simulation_finished():
+            self._state = "ended"
         return out
 
     def take_frames(self) -> list[can.Message]:
@@ -357,8 +413,8 @@ class CanSource:
                 "source": self.name,
                 "state": self._state,
                 "reconnects": self.reconnects,
-                "queued": self._queue.qsize(),
-                "dropped_samples": 0 if listener is None else listener.dropped,
+                "queued_frames": 0 if listener is None else len(listener.inbox),
+                "dropped_frames": 0 if listener is None else listener.dropped,
                 "bus_errors": 0 if listener is None else listener.bus_errors,
                 "listener_errors": 0 if listener is None else listener.listener_errors,
                 "last_error": "" if listener is None else listener.last_error,

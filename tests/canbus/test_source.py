@@ -67,7 +67,7 @@ def test_virtual_bus_round_trip(drive: SimulatedDrive, dbc_frames, dbc_samples) 
     assert status["state"] == "running"
     assert status["frames"]["accepted"] == 600
     assert status["frames"]["rejected"]["error_frame"] == 1 and status["frames"]["rejected"]["unknown_id"] == 1
-    assert status["dropped_samples"] == 0 and status["bus_errors"] == 0
+    assert status["dropped_frames"] == 0 and status["bus_errors"] == 0
 
 
 @pytest.mark.parametrize("profile", ["dbc", "j1939"])
