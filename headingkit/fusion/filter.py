@@ -108,6 +108,7 @@ class HeadingFilter:
         self.declination_rad = self.settings.declination_rad()
         self._earth = self.settings.earth_field()
         self._kf = ErrorStateEKF()
+        self._eye = np.eye(DIM_X)  # kf.F outside its gyro-bias block (which every update writes)
         self._state = state.copy() if state is not None else FilterState()
         self._cal_matrix: FloatArray | None = None
         self._cal_offset: FloatArray | None = None
@@ -154,8 +155,8 @@ class HeadingFilter:
     def _calibrate(self, mag: FloatArray) -> FloatArray:
         if self._cal_matrix is None or self._cal_offset is None:
             return mag
-        m, d = self._cal_matrix, mag - self._cal_offset
-        return np.stack([m[i, 0] * d[:, 0] + m[i, 1] * d[:, 1] + m[i, 2] * d[:, 2] for i in range(3)], axis=1)
+        t = self._cal_matrix * (mag - self._cal_offset)[:, None, :]  # t[k, i, j] = M_ij d_kj
+        return (t[..., 0] + t[..., 1]) + t[..., 2]  # type: ignore[no-any-return]
 
     # ------------------------------------------------------------------------------------------------- live
     def step(
@@ -211,15 +212,17 @@ class HeadingFilter:
 
         st, s = self._state, self.settings
         valid = np.isfinite(t_arr) & np.isfinite(g).all(axis=1)
-        with np.errstate(invalid="ignore"):
+        with np.errstate(invalid="ignore", over="ignore"):  # inf input: |m|² overflows, the sample is rejected
             m = self._calibrate(m_raw)
-            a_clean, m_clean = np.nan_to_num(a), np.nan_to_num(m)  # computed once, also used by _run
-            acc_ok = valid & np.isfinite(a).all(axis=1) & (pi.norm3_v(a_clean) > 0.0)
-            mag_ok = valid & np.isfinite(m).all(axis=1) & ~hint
-            mag_ok &= ~(np.abs(np.nan_to_num(m_raw)) >= 0.999 * s.mag_range).any(axis=1)
+            a_fin, m_fin = np.isfinite(a).all(axis=1), np.isfinite(m).all(axis=1)
+            # NaN/inf cleaned once (also used by _run); all-finite inputs (the usual case) are used as they are.
+            a_clean = a if a_fin.all() else np.nan_to_num(a)
+            m_clean = m if m_fin.all() else np.nan_to_num(m)
+            acc_ok = valid & a_fin & (pi.norm3_v(a_clean) > 0.0)
+            mag_ok = valid & m_fin & ~hint
+            # |NaN| ≥ x is False, as is 0 ≥ x for the NaN→0 of nan_to_num; ±inf compares like its finite stand-in.
+            mag_ok &= ~(np.abs(m_raw) >= 0.999 * s.mag_range).any(axis=1)
             mag_ok &= pi.norm3_v(m_clean) >= s.mag_min_norm
-        out = {name: np.full((n, *shape), fill) for name, (shape, fill) in FIELDS.items()}
-        out["t"][:] = t_arr
 
         idx = np.flatnonzero(valid)
         first_is_init = False
@@ -235,9 +238,18 @@ class HeadingFilter:
                 idx = idx[idx >= i0]
                 first_is_init = True
         prev_last = st.last_output
+        done = None
         if idx.size:
-            self._run(idx, t_arr, g, a_clean, m_clean, acc_ok, mag_ok, hint, out, first_is_init, speed)
-        self._fill_skipped(out, idx, prev_last)
+            done = self._run(idx, t_arr, g, a_clean, m_clean, acc_ok, mag_ok, hint, first_is_init, speed)
+        if done is not None and idx.size == n:  # every sample processed (the usual case): outputs as computed
+            out = done
+        else:
+            out = {name: np.full((n, *shape), fill) for name, (shape, fill) in FIELDS.items()}
+            if done is not None:
+                for k, v in done.items():
+                    out[k][idx] = v
+            self._fill_skipped(out, idx, prev_last)
+        out["t"] = t_arr.copy()
         return HeadingResult.from_arrays(out, self.declination_rad)
 
     def _initialise(self, t0: float, acc: FloatArray, mag: FloatArray) -> None:
@@ -267,10 +279,10 @@ class HeadingFilter:
         acc_ok: np.ndarray,
         mag_ok: np.ndarray,
         hint: np.ndarray,
-        out: dict[str, FloatArray],
         first_is_init: bool,
         speed: FloatArray | None,
-    ) -> None:
+    ) -> dict[str, Any]:
+        """Preintegrate the samples ``idx``, update at every completed block; outputs of those samples."""
         st, c = self._state, self._coef
         pre, carry = pi.preintegrate(
             t[idx],
@@ -293,7 +305,7 @@ class HeadingFilter:
         # more than the conversion of the whole list).
         list_q: list[Any] = [st.quat]
         list_b: list[Any] = [st.bias]
-        list_p: list[Any] = [np.diag(st.covariance)[:N_REPORTED].tolist()]
+        list_p: list[Any] = [st.covariance.diagonal()[:N_REPORTED].tolist()]
         list_flags: list[Any] = [(lo.mag_rejected, lo.acc_rejected, lo.at_rest)]
         nan5 = (math.nan,) * 5
         list_innov: list[Any] = [nan5]  # acc x, acc y, mag, |B|, dip
@@ -301,7 +313,7 @@ class HeadingFilter:
         kf = self._kf
         kf.x = np.zeros(DIM_X)
         kf.P = st.covariance.copy()
-        kf.F = np.eye(DIM_X)
+        kf.F = self._eye
         q, bias, rest_time, ref = st.quat, st.bias, st.rest_time, st.reference
         sums_all = pre.row_sums.tolist()
         prefix_all = pre.row_prefix.tolist()
@@ -322,7 +334,7 @@ class HeadingFilter:
         st.quat, st.bias, st.rest_time, st.last_outcome = q, bias, rest_time, lo
         st.covariance = kf.P.copy()
         st.carry = carry
-        self._sample_outputs(idx, pre, row_q, row_b, row_p, row_flags, row_innov, acc_ok, mag_ok, out)
+        return self._sample_outputs(idx, pre, row_q, row_b, row_p, row_flags, row_innov, acc_ok, mag_ok)
 
     def _sample_outputs(
         self,
@@ -335,47 +347,49 @@ class HeadingFilter:
         row_innov: FloatArray,
         acc_ok: np.ndarray,
         mag_ok: np.ndarray,
-        out: dict[str, FloatArray],
-    ) -> None:
+    ) -> dict[str, Any]:
+        """The output fields (all but ``t``) of the processed samples ``idx``."""
         c, r = self._coef, pre.row
         qs, b = row_q[r], row_b[r]
         rs = pi.rotmat_v(row_q)[r]  # one matrix per block, gathered (elementwise: the same numbers)
         am = pre.cumsum[:, pi.A_MAT].reshape(-1, 3, 3)
-        # G = R_s A_k (fixed summation order), δ = −G b
-        gmat = np.empty_like(am)
-        for i in range(3):
-            for j in range(3):
-                gmat[:, i, j] = rs[:, i, 0] * am[:, 0, j] + rs[:, i, 1] * am[:, 1, j] + rs[:, i, 2] * am[:, 2, j]
+        # G = R_s A_k (fixed summation order: G_ij = (R_i0 A_0j + R_i1 A_1j) + R_i2 A_2j), δ = −G b
+        t = rs[:, :, :, None] * am[:, None, :, :]  # t[k, i, l, j] = R_il A_lj
+        gmat = (t[:, :, 0] + t[:, :, 1]) + t[:, :, 2]
         delta = -pi.matvec_v(gmat, b)
         qk = pi.qmul_v(pi.qexp_v(delta), pi.qmul_v(qs, pre.prefix))
         qn = np.sqrt(qk[:, 0] * qk[:, 0] + qk[:, 1] * qk[:, 1] + qk[:, 2] * qk[:, 2] + qk[:, 3] * qk[:, 3])
-        qk = qk / np.where(qk[:, 0] < 0.0, -qn, qn)[:, None]
+        qk /= np.where(qk[:, 0] < 0.0, -qn, qn)[:, None]
         tau, gap = pre.cumsum[:, pi.DT], pre.cumsum[:, pi.GAP]
         grow_att = c.gyro_var * tau + c.scale_var * pre.cumsum[:, pi.W2DT] + c.gap_var_rate * gap * gap
         grow_bias = c.bias_walk_var * (tau + gap)
-        cov = row_p[r].copy()
+        cov = row_p[r]
         cov[:, :3] = np.minimum(cov[:, :3] + grow_att[:, None], math.pi**2)
         cov[:, 3:] += grow_bias[:, None]
-        first_in_row = np.concatenate(([False], r[1:] != r[:-1])) if r.size else r.astype(bool)
-        if r.size and r[0] > 0:
-            first_in_row[0] = True
-
-        out["quat"][idx] = qk
-        out["gyro_bias"][idx] = b
-        out["covariance_diag"][idx] = cov
-        out["mag_rejected"][idx] = row_flags[r, 0] | ~mag_ok[idx]
-        out["acc_rejected"][idx] = row_flags[r, 1] | ~acc_ok[idx]
-        out["at_rest"][idx] = row_flags[r, 2]
-        out["skipped"][idx] = False
-        out["time_gap"][idx] = pre.time_error | pre.gap
-        out["updated"][idx] = first_in_row
+        first_in_row = np.empty(r.shape, bool)
+        first_in_row[1:] = r[1:] != r[:-1]
+        if r.size:
+            first_in_row[0] = r[0] > 0
+        flags = row_flags[r]
         innov = np.where(first_in_row[:, None], row_innov[r], np.nan)
-        out["acc_innovation"][idx] = innov[:, 0:2]
-        out["mag_innovation"][idx] = innov[:, 2]
-        out["mag_norm"][idx] = innov[:, 3]
-        out["mag_dip"][idx] = innov[:, 4]
-        last = int(idx[-1])
-        self._state.last_output = {k: np.copy(v[last]) for k, v in out.items() if k not in _NOT_HELD}
+        out = {
+            "quat": qk,
+            "gyro_bias": b,
+            "covariance_diag": cov,
+            "mag_rejected": flags[:, 0] | ~mag_ok[idx],
+            "acc_rejected": flags[:, 1] | ~acc_ok[idx],
+            "at_rest": flags[:, 2].copy(),
+            "skipped": np.zeros(r.shape, bool),
+            "time_gap": pre.time_error | pre.gap,
+            "updated": first_in_row,
+            "acc_innovation": innov[:, 0:2].copy(),
+            "mag_innovation": innov[:, 2].copy(),
+            "mag_norm": innov[:, 3].copy(),
+            "mag_dip": innov[:, 4].copy(),
+        }
+        # Held values: numpy scalars of the 1-D fields (immutable), copies of the rows of the others.
+        self._state.last_output = {k: v[-1] if v.ndim == 1 else v[-1].copy() for k, v in out.items() if k in _HELD}
+        return out
 
     def _fill_skipped(self, out: dict[str, FloatArray], idx: np.ndarray, prev_last: dict[str, Any] | None) -> None:
         """NaN or pre-initialisation samples: outputs held from the last processed sample, flagged ``skipped``."""
@@ -400,6 +414,7 @@ class HeadingFilter:
 _NOT_HELD = frozenset(
     {"t", "skipped", "updated", "time_gap", "acc_innovation", "mag_innovation", "mag_norm", "mag_dip"}
 )
+_HELD = frozenset(FIELDS) - _NOT_HELD
 
 
 def estimate(

@@ -17,7 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from headingkit.conventions import FloatArray, unit_quat_to_matrix
+from headingkit.conventions import FloatArray
 
 # Columns of the per-sample feature matrix that is summed over a block.
 ACC_LOCAL = slice(0, 3)  # R(P_k) a_k, accelerometer in the block-start frame, m/s²
@@ -66,24 +66,41 @@ def qexp_v(v: FloatArray) -> FloatArray:
     x, y, z = v[:, 0], v[:, 1], v[:, 2]
     angle = np.sqrt(x * x + y * y + z * z)
     small = angle < 1e-8
-    safe = np.where(small, 1.0, angle)
-    k = np.where(small, 0.5 - angle * angle / 48.0, np.sin(0.5 * safe) / safe)
     out = np.empty((v.shape[0], 4))
-    out[:, 0] = np.where(small, 1.0 - angle * angle / 8.0, np.cos(0.5 * safe))
-    out[:, 1] = x * k
-    out[:, 2] = y * k
-    out[:, 3] = z * k
+    if small.any():
+        safe = np.where(small, 1.0, angle)
+        k = np.where(small, 0.5 - angle * angle / 48.0, np.sin(0.5 * safe) / safe)
+        out[:, 0] = np.where(small, 1.0 - angle * angle / 8.0, np.cos(0.5 * safe))
+    else:  # the same numbers without the series branch (np.where would pick the right-hand side everywhere)
+        half = 0.5 * angle
+        k = np.sin(half) / angle
+        out[:, 0] = np.cos(half)
+    np.multiply(v, k[:, None], out=out[:, 1:])
     return out
 
 
+# rotmat_v as gathered products: entry e of the row-major matrix is ``2 (q_a q_b ± q_c q_d)`` (``1 −`` that on the
+# diagonal), the same products, sums and roundings as conventions.unit_quat_to_matrix in fewer numpy calls.
+_RM_I = np.array([2, 1, 1, 1, 1, 2, 1, 2, 1, 3, 0, 0, 0, 3, 0, 0, 0, 2])
+_RM_J = np.array([2, 2, 3, 2, 1, 3, 3, 3, 1, 3, 3, 2, 3, 3, 1, 2, 1, 2])
+_RM_SIGN = np.array([1.0, -1.0, 1.0, 1.0, 1.0, -1.0, -1.0, 1.0, 1.0])
+_RM_DIAG = np.array([0, 4, 8])
+
+
 def rotmat_v(q: FloatArray) -> FloatArray:
-    """Rotation matrices (n, 3, 3) of unit quaternions (n, 4)."""
-    return unit_quat_to_matrix(q)
+    """Rotation matrices (n, 3, 3) of unit quaternions (n, 4) (bit-identical to ``unit_quat_to_matrix``)."""
+    p = q[:, _RM_I] * q[:, _RM_J]
+    u = p[:, 9:] * _RM_SIGN
+    u += p[:, :9]  # a ± b as a + (±b): the same rounding
+    u *= 2.0
+    u[:, _RM_DIAG] = 1.0 - u[:, _RM_DIAG]
+    return u.reshape(-1, 3, 3)
 
 
 def matvec_v(r: FloatArray, v: FloatArray) -> FloatArray:
     """``r @ v`` for (n, 3, 3) and (n, 3), summed in a fixed order."""
-    return np.stack([r[:, i, 0] * v[:, 0] + r[:, i, 1] * v[:, 1] + r[:, i, 2] * v[:, 2] for i in range(3)], axis=1)
+    t = r * v[:, None, :]
+    return (t[..., 0] + t[..., 1]) + t[..., 2]  # type: ignore[no-any-return]
 
 
 def norm3_v(v: FloatArray) -> FloatArray:
@@ -234,7 +251,9 @@ def preintegrate(
         known = np.isfinite(speed) & acc_ok
         v = np.where(known, speed, 0.0)
         # Centripetal part now (no derivative, so no noise); the longitudinal v̇ is taken between block means.
-        acc = acc - np.stack([np.zeros(n), v * gyr[:, 2], -v * gyr[:, 1]], axis=1)
+        acc = acc.copy()  # acc − [0, v ω_z, −v ω_y] (x − 0 is x, so column 0 is left as it is)
+        acc[:, 1] -= v * gyr[:, 2]
+        acc[:, 2] -= -v * gyr[:, 1]
         x[:, SPEED_ROT] = (r * v[:, None, None]).reshape(n, 9)
         x[:, SPEED_SUM] = v
         x[:, SPEED_N] = known

@@ -30,13 +30,28 @@ FIELDS: dict[str, tuple[tuple[int, ...], float | bool]] = {
 _BOOL = ("mag_rejected", "acc_rejected", "at_rest", "skipped", "time_gap", "updated")
 
 
+# _euler_deg's five quaternion expressions e = a + sign · b as gathered rows of products (the same products, sums
+# and roundings as written out): [w x + y z, x x + y y, w z + x y, y y + z z, w y − z x].
+_EU_I = np.array([0, 1, 0, 2, 0, 2, 2, 1, 3, 3])
+_EU_J = np.array([1, 1, 3, 2, 2, 3, 2, 2, 3, 1])
+_EU_SIGN = np.array([1.0, 1.0, 1.0, 1.0, -1.0])[:, None]
+
+
 def _euler_deg(q: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
-    """Roll, pitch (deg) and heading (deg in [0, 360)) of unit quaternions, elementwise."""
-    w, x, y, z = q[:, 0], q[:, 1], q[:, 2], q[:, 3]
-    roll = np.degrees(np.arctan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y)))
-    pitch = np.degrees(np.arcsin(np.clip(2 * (w * y - z * x), -1.0, 1.0)))
-    yaw = np.degrees(np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))) % 360.0
-    return roll, pitch, np.where(yaw >= 360.0, 0.0, yaw)
+    """Roll, pitch (deg) and heading (deg in [0, 360)) of unit quaternions, elementwise:
+
+    roll = atan2(2 (w x + y z), 1 − 2 (x² + y²)), pitch = asin(2 (w y − z x)), yaw = atan2(2 (w z + x y),
+    1 − 2 (y² + z²)).
+    """
+    qt = q.T
+    p = qt[_EU_I] * qt[_EU_J]  # (10, n)
+    e = p[5:] * _EU_SIGN
+    e += p[:5]  # a ± b as a + (±b): the same rounding
+    e *= 2.0
+    roll_yaw = np.degrees(np.arctan2(e[0::2][:2], 1.0 - e[1::2]))  # rows: roll, yaw
+    pitch = np.degrees(np.arcsin(np.minimum(np.maximum(e[4], -1.0), 1.0)))  # = np.clip (NaN passes through)
+    yaw = roll_yaw[1] % 360.0
+    return roll_yaw[0], pitch, np.where(yaw >= 360.0, 0.0, yaw)
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
@@ -89,7 +104,7 @@ class HeadingResult:
     def from_arrays(cls, out: dict[str, FloatArray], declination_rad: float) -> HeadingResult:
         roll, pitch, heading = _euler_deg(out["quat"])
         true = (heading + math.degrees(declination_rad)) % 360.0
-        extra = {k: (v.astype(bool) if k in _BOOL else v) for k, v in out.items()}
+        extra = {k: (v.astype(bool, copy=False) if k in _BOOL else v) for k, v in out.items()}
         return cls(
             heading_deg=heading,
             true_heading_deg=np.where(true >= 360.0, 0.0, true),

@@ -1,0 +1,127 @@
+"""The call-overhead shortcuts of the filter core give bit-identical numbers to the plain numpy formulas they replace.
+
+Every comparison is exact (``np.array_equal``): the shortcuts do the same IEEE products and sums in the same order,
+only in fewer numpy calls, so no tolerance is justified.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from headingkit.conventions import unit_quat_to_matrix
+from headingkit.fusion import FusionSettings, HeadingFilter
+from headingkit.fusion import preint as pi
+from headingkit.fusion.result import HeadingResult, _euler_deg
+from headingkit.simulation import SimulatedDrive
+
+SIZES = (1, 2, 7, 20, 129, 2000)
+
+
+def _unit_quats(rng: np.random.Generator, n: int) -> np.ndarray:
+    q = rng.normal(size=(n, 4))
+    q /= np.linalg.norm(q, axis=1, keepdims=True)
+    q[: n // 3, 1:] *= 1e-9  # near-identity quaternions as the per-sample increments are
+    return q
+
+
+def _plain_matvec(r: np.ndarray, v: np.ndarray) -> np.ndarray:
+    return np.stack([r[:, i, 0] * v[:, 0] + r[:, i, 1] * v[:, 1] + r[:, i, 2] * v[:, 2] for i in range(3)], axis=1)
+
+
+def _plain_qexp(v: np.ndarray) -> np.ndarray:
+    x, y, z = v[:, 0], v[:, 1], v[:, 2]
+    angle = np.sqrt(x * x + y * y + z * z)
+    small = angle < 1e-8
+    safe = np.where(small, 1.0, angle)
+    k = np.where(small, 0.5 - angle * angle / 48.0, np.sin(0.5 * safe) / safe)
+    out = np.empty((v.shape[0], 4))
+    out[:, 0] = np.where(small, 1.0 - angle * angle / 8.0, np.cos(0.5 * safe))
+    out[:, 1] = x * k
+    out[:, 2] = y * k
+    out[:, 3] = z * k
+    return out
+
+
+def _plain_euler_deg(q: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    w, x, y, z = q[:, 0], q[:, 1], q[:, 2], q[:, 3]
+    roll = np.degrees(np.arctan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y)))
+    pitch = np.degrees(np.arcsin(np.clip(2 * (w * y - z * x), -1.0, 1.0)))
+    yaw = np.degrees(np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))) % 360.0
+    return roll, pitch, np.where(yaw >= 360.0, 0.0, yaw)
+
+
+@pytest.mark.parametrize("n", SIZES)
+def test_rotmat_v_equals_unit_quat_to_matrix(n: int) -> None:
+    q = _unit_quats(np.random.default_rng(n), n)
+    assert np.array_equal(pi.rotmat_v(q), unit_quat_to_matrix(q))
+
+
+@pytest.mark.parametrize("n", SIZES)
+def test_matvec_v_equals_written_out_sums(n: int) -> None:
+    rng = np.random.default_rng(10 + n)
+    r, v = rng.normal(size=(n, 3, 3)), rng.normal(size=(n, 3)) * 50.0
+    assert np.array_equal(pi.matvec_v(r, v), _plain_matvec(r, v))
+
+
+@pytest.mark.parametrize("n", SIZES)
+@pytest.mark.parametrize("with_zeros", [False, True])
+def test_qexp_v_equals_the_series_form(n: int, with_zeros: bool) -> None:
+    rng = np.random.default_rng(20 + n)
+    v = rng.normal(size=(n, 3)) * 0.01
+    if with_zeros:
+        v[::3] = 0.0  # dt = 0 samples take the series branch
+        v[1::5] *= 1e-9
+    assert np.array_equal(pi.qexp_v(v), _plain_qexp(v))
+
+
+@pytest.mark.parametrize("n", SIZES)
+def test_euler_deg_equals_written_out_formulas(n: int) -> None:
+    q = _unit_quats(np.random.default_rng(30 + n), n)
+    q[0] = [np.sqrt(0.5), 0.0, np.sqrt(0.5), 0.0]  # pitch at +90°: asin argument at the clip
+    if n > 2:
+        q[1] = np.nan  # NaN passes through
+    for got, want in zip(_euler_deg(q), _plain_euler_deg(q), strict=True):
+        assert np.array_equal(got, want, equal_nan=True)
+
+
+def test_calibration_product_equals_written_out_sums() -> None:
+    class Cal:
+        rng = np.random.default_rng(40)
+        soft_iron = np.eye(3) + 0.1 * rng.normal(size=(3, 3))
+        hard_iron = rng.normal(size=3) * 10.0
+        rotation = np.eye(3) + 0.01 * rng.normal(size=(3, 3))
+        field_strength = 50.0
+
+    filt = HeadingFilter(FusionSettings(), calibration=Cal())
+    raw = np.random.default_rng(41).normal(size=(57, 3)) * 40.0
+    m, d = Cal.rotation @ Cal.soft_iron, raw - Cal.hard_iron
+    want = np.stack([m[i, 0] * d[:, 0] + m[i, 1] * d[:, 1] + m[i, 2] * d[:, 2] for i in range(3)], axis=1)
+    assert np.array_equal(filt._calibrate(raw), want)
+
+
+def _run(drive: SimulatedDrive, block: int, *, dirty: bool) -> HeadingResult:
+    t, gyr, acc, mag = drive.t.copy(), drive.gyr.copy(), drive.acc.copy(), drive.mag.copy()
+    if dirty:
+        rng = np.random.default_rng(50)
+        acc[rng.integers(0, t.size, 20), 1] = np.nan
+        mag[rng.integers(0, t.size, 20), 2] = np.inf
+        gyr[rng.integers(0, t.size, 10), 0] = np.nan  # skipped samples: outputs scattered and held
+    filt = HeadingFilter(FusionSettings(), calibration=drive.calibration_truth())
+    parts = [
+        filt.process(t[i : i + block], gyr[i : i + block], acc[i : i + block], mag[i : i + block],
+                     speed_mps=drive.speed_mps[i : i + block])
+        for i in range(0, t.size, block)
+    ]  # fmt: skip
+    return HeadingResult.concatenate(parts)
+
+
+def test_all_finite_shortcut_equals_the_cleaned_path(short_drive: SimulatedDrive) -> None:
+    """Blocks without NaN/inf skip nan_to_num and the scatter into pre-filled outputs; blocks with them take the
+    full path. Both are split-invariant, so 20-sample calls (most blocks clean) equal 2000-sample calls (every call
+    dirty when the data are)."""
+    names = [f for f in HeadingResult.__dataclass_fields__ if f != "final_state"]
+    for dirty in (False, True):
+        ref, got = _run(short_drive, 2000, dirty=dirty), _run(short_drive, 20, dirty=dirty)
+        for k in names:
+            assert np.array_equal(getattr(got, k), getattr(ref, k), equal_nan=True), (dirty, k)
