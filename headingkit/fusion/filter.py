@@ -23,7 +23,7 @@ from numpy.typing import ArrayLike
 from headingkit.conventions import STANDARD_GRAVITY, FloatArray
 from headingkit.errors import InputError
 from headingkit.fusion import preint as pi
-from headingkit.fusion.ekf import DIM_X, N_REPORTED, ErrorStateEKF
+from headingkit.fusion.ekf import DIM_X, N_REPORTED, ErrorStateEKF, rotmat
 from headingkit.fusion.result import FIELDS, HeadingResult, HeadingSample
 from headingkit.fusion.settings import FusionSettings
 from headingkit.fusion.tilt import tilt_heading
@@ -284,20 +284,23 @@ class HeadingFilter:
     ) -> dict[str, Any]:
         """Preintegrate the samples ``idx``, update at every completed block; outputs of those samples."""
         st, c = self._state, self._coef
+        if idx.size != t.shape[0]:  # (preintegrate does not write to its inputs: all of them are used as they are)
+            t, g, a, m, acc_ok, mag_ok, hint = (v[idx] for v in (t, g, a, m, acc_ok, mag_ok, hint))
+            speed = None if speed is None else speed[idx]
         pre, carry = pi.preintegrate(
-            t[idx],
-            g[idx],
-            a[idx],
-            m[idx],
-            acc_ok[idx],
-            mag_ok[idx],
-            hint[idx],
+            t,
+            g,
+            a,
+            m,
+            acc_ok,
+            mag_ok,
+            hint,
             st.carry,
             rate_hz=c.rate_hz,
             cap=c.cap,
             max_gap_s=c.max_gap_s,
             first_is_init=first_is_init,
-            speed=None if speed is None else speed[idx],
+            speed=speed,
         )
         n_rows = pre.row_sums.shape[0]
         lo = st.last_outcome
@@ -334,11 +337,10 @@ class HeadingFilter:
         st.quat, st.bias, st.rest_time, st.last_outcome = q, bias, rest_time, lo
         st.covariance = kf.P.copy()
         st.carry = carry
-        return self._sample_outputs(idx, pre, row_q, row_b, row_p, row_flags, row_innov, acc_ok, mag_ok)
+        return self._sample_outputs(pre, row_q, row_b, row_p, row_flags, row_innov, acc_ok, mag_ok)
 
     def _sample_outputs(
         self,
-        idx: np.ndarray,
         pre: pi.Preintegrated,
         row_q: FloatArray,
         row_b: FloatArray,
@@ -348,10 +350,12 @@ class HeadingFilter:
         acc_ok: np.ndarray,
         mag_ok: np.ndarray,
     ) -> dict[str, Any]:
-        """The output fields (all but ``t``) of the processed samples ``idx``."""
+        """The output fields (all but ``t``) of the processed samples (``acc_ok``, ``mag_ok``: theirs)."""
         c, r = self._coef, pre.row
         qs, b = row_q[r], row_b[r]
-        rs = pi.rotmat_v(row_q)[r]  # one matrix per block, gathered (elementwise: the same numbers)
+        # One matrix per block, gathered (elementwise: the same numbers; few blocks: the float form is cheaper).
+        rm = pi.rotmat_v(row_q) if len(row_q) > 8 else np.array([rotmat(q) for q in row_q.tolist()]).reshape(-1, 3, 3)
+        rs = rm[r]
         am = pre.cumsum[:, pi.A_MAT].reshape(-1, 3, 3)
         # G = R_s A_k (fixed summation order: G_ij = (R_i0 A_0j + R_i1 A_1j) + R_i2 A_2j), δ = −G b
         t = rs[:, :, :, None] * am[:, None, :, :]  # t[k, i, l, j] = R_il A_lj
@@ -376,8 +380,8 @@ class HeadingFilter:
             "quat": qk,
             "gyro_bias": b,
             "covariance_diag": cov,
-            "mag_rejected": flags[:, 0] | ~mag_ok[idx],
-            "acc_rejected": flags[:, 1] | ~acc_ok[idx],
+            "mag_rejected": flags[:, 0] | ~mag_ok,
+            "acc_rejected": flags[:, 1] | ~acc_ok,
             "at_rest": flags[:, 2].copy(),
             "skipped": np.zeros(r.shape, bool),
             "time_gap": pre.time_error | pre.gap,

@@ -131,14 +131,17 @@ def _chain_scalar(
 ) -> tuple[FloatArray, FloatArray]:
     """:func:`_chain_grid` sample by sample on Python floats (the grid's products with padding identities are
     exact, so skipping them changes nothing)."""
-    out = []
-    ends: list[tuple[float, float, float, float]] = [tuple(carried.tolist())]  # type: ignore[list-item]
-    pw, px, py, pz = ends[0]
+    n = increments.shape[0]
+    out: list[float] = []
+    extend = out.extend
+    ends: list[float] = carried.tolist()  # row-end prefixes, flat
+    pw, px, py, pz = ends
     current = 0
-    for r_k, (qw, qx, qy, qz) in zip(row.tolist(), increments.tolist(), strict=True):
+    flat = iter(increments.ravel().tolist())
+    for r_k, qw, qx, qy, qz in zip(row.tolist(), flat, flat, flat, flat, strict=True):
         if r_k != current:
-            ends[current] = (pw, px, py, pz)
-            ends.append((1.0, 0.0, 0.0, 0.0))
+            ends[-4:] = (pw, px, py, pz)
+            ends += (1.0, 0.0, 0.0, 0.0)
             current = r_k
             pw, px, py, pz = 1.0, 0.0, 0.0, 0.0
         pw, px, py, pz = (
@@ -147,10 +150,10 @@ def _chain_scalar(
             pw * qy - px * qz + py * qw + pz * qx,
             pw * qz + px * qy - py * qx + pz * qw,
         )
-        out.append((pw, px, py, pz))
-    ends[current] = (pw, px, py, pz)
-    prefix = np.array(out, dtype=float).reshape(-1, 4)
-    return prefix, np.array(ends, dtype=float).reshape(n_rows, 4)
+        extend((pw, px, py, pz))
+    ends[-4:] = (pw, px, py, pz)
+    prefix = np.fromiter(out, float, 4 * n).reshape(n, 4)
+    return prefix, np.fromiter(ends, float, 4 * n_rows).reshape(n_rows, 4)
 
 
 @dataclass(slots=True)

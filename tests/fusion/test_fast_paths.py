@@ -12,6 +12,7 @@ import pytest
 from headingkit.conventions import unit_quat_to_matrix
 from headingkit.fusion import FusionSettings, HeadingFilter
 from headingkit.fusion import preint as pi
+from headingkit.fusion.ekf import rotmat
 from headingkit.fusion.result import HeadingResult, _euler_deg
 from headingkit.simulation import SimulatedDrive
 
@@ -125,3 +126,29 @@ def test_all_finite_shortcut_equals_the_cleaned_path(short_drive: SimulatedDrive
         ref, got = _run(short_drive, 2000, dirty=dirty), _run(short_drive, 20, dirty=dirty)
         for k in names:
             assert np.array_equal(getattr(got, k), getattr(ref, k), equal_nan=True), (dirty, k)
+
+
+@pytest.mark.parametrize("n", SIZES)
+def test_float_rotmat_equals_rotmat_v(n: int) -> None:
+    """_sample_outputs takes the block-start matrices from ekf.rotmat (Python floats) when there are few blocks."""
+    q = _unit_quats(np.random.default_rng(60 + n), n)
+    floats = np.array([rotmat(tuple(v)) for v in q.tolist()]).reshape(-1, 3, 3)
+    assert np.array_equal(floats, pi.rotmat_v(q))
+
+
+@pytest.mark.parametrize("n", SIZES)
+def test_scalar_chain_equals_grid_chain(n: int) -> None:
+    rng = np.random.default_rng(70 + n)
+    increments = pi.qexp_v(rng.normal(size=(n, 3)) * 1e-3)
+    increments[::4] = pi.IDENTITY  # dt = 0 samples
+    row = np.unique(np.sort(rng.integers(0, max(1, n // 5), n)), return_inverse=True)[1]  # consecutive rows
+    n_rows = int(row[-1]) + 1
+    starts = np.flatnonzero(np.concatenate(([True], row[1:] != row[:-1])))
+    pos = np.arange(n) - starts[row] + (row == 0)  # slot 0 of row 0 holds the carried prefix
+    pos[row > 0] += 1
+    width = int(pos.max()) + 1
+    carried = _unit_quats(rng, 1)[0]
+    scalar = pi._chain_scalar(increments, row, n_rows, carried)
+    grid = pi._chain_grid(increments, row, pos, n_rows, width, carried)
+    for got, want in zip(scalar, grid, strict=True):
+        assert np.array_equal(got, want)
