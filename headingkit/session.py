@@ -9,7 +9,7 @@ the heading and refreshes the status.
 from __future__ import annotations
 
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -19,6 +19,10 @@ from headingkit.canbus import CanSource, HeadingPublisher
 from headingkit.canbus.records import frames_to_columns
 from headingkit.pipeline import BlockOutput, Pipeline
 from headingkit.simulation import SimulatedDrive
+
+MAX_BLOCK_S = 1.0
+"""Longest block of data processed and recorded at once, s (a simulation or replay delivers many seconds at a time;
+the recording's chunks close every second of data, as they do live)."""
 
 
 @dataclass(slots=True)
@@ -95,25 +99,30 @@ def run_session(
     t_first: float | None = None
     try:
         while not source.finished:
-            samples = _gather(source, poll_s)
-            frames = source.take_frames() if recorder is not None or can_logger is not None else []
+            batch = _gather(source, poll_s)
+            all_frames = source.take_frames() if recorder is not None or can_logger is not None else []
             if can_logger is not None:
-                for msg in frames:
+                for msg in all_frames:
                     can_logger.on_message_received(msg)
-            if recorder is not None and frames:
-                recorder.write_block("/can/rx", *frames_to_columns(frames))
-                summary.frames += len(frames)
-            if not samples:
-                continue
-            if t_first is None:
-                t_first = samples[0].t
-            if max_duration_s is not None and samples[-1].t - t_first > max_duration_s:
-                samples = [s for s in samples if s.t - t_first <= max_duration_s]
-                if samples:
-                    _block(pipeline, samples, recorder, truth, publisher, on_block, source, summary)
-                summary.stopped_by = "duration reached"
+            done = False
+            for samples, frames in _parts(batch, all_frames, MAX_BLOCK_S):
+                if recorder is not None and frames:
+                    recorder.write_block("/can/rx", *frames_to_columns(frames))
+                    summary.frames += len(frames)
+                if not samples:
+                    continue
+                if t_first is None:
+                    t_first = samples[0].t
+                if max_duration_s is not None and samples[-1].t - t_first > max_duration_s:
+                    samples = [s for s in samples if s.t - t_first <= max_duration_s]
+                    if samples:
+                        _block(pipeline, samples, recorder, truth, publisher, on_block, source, summary)
+                    summary.stopped_by = "duration reached"
+                    done = True
+                    break
+                _block(pipeline, samples, recorder, truth, publisher, on_block, source, summary)
+            if done:
                 break
-            _block(pipeline, samples, recorder, truth, publisher, on_block, source, summary)
     except KeyboardInterrupt:
         summary.stopped_by = "interrupted (Ctrl-C)"
         summary.exit_code = 130
@@ -127,6 +136,34 @@ def run_session(
     if not summary.frames:
         summary.frames = int(summary.source_status.get("frames", {}).get("frames", 0))
     return summary
+
+
+def _parts(samples: list[Any], frames: list[Any], span_s: float) -> Iterator[tuple[list[Any], list[Any]]]:
+    """Split a batch into blocks of at most ``span_s`` of data, each with the frames received up to its last sample.
+
+    A simulation or a replay hands over many seconds at once; processed as one block, each topic of it would be
+    written as one long run, and the recording's chunks would no longer close every second of data.
+    """
+    if not samples:
+        yield [], frames
+        return
+    start = 0
+    fi = 0
+    n = len(samples)
+    while start < n:
+        t_end = samples[start].t + span_s
+        stop = start + 1
+        while stop < n and samples[stop].t < t_end:
+            stop += 1
+        if stop == n:
+            yield samples[start:], frames[fi:]
+            return
+        t_last = samples[stop - 1].t
+        fj = fi
+        while fj < len(frames) and frames[fj].timestamp <= t_last:
+            fj += 1
+        yield samples[start:stop], frames[fi:fj]
+        start, fi = stop, fj
 
 
 def _gather(source: CanSource, poll_s: float) -> list[Any]:

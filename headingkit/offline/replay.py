@@ -151,7 +151,7 @@ def replay(
     wall0 = time.perf_counter()
     try:
         settings = RecordingSettings(directory=str(tmp_dir), max_file_size_mb=0.0, max_duration_s=0.0, fsync="close")
-        with Recorder(tmp_dir, vehicle=config.name, config=config.to_dict(), settings=settings) as rec:
+        with Recorder(tmp_dir, vehicle=config.name, config=config.to_dict(), settings=settings, background=True) as rec:
             pipeline = Pipeline(config, calibration, recorder=rec, recalibration=recalibration, persist=False)
             if kind == "mcap":
                 _replay_mcap(files, pipeline, rec, result, progress, block_samples)

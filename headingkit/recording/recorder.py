@@ -30,11 +30,12 @@ import contextlib
 import dataclasses
 import json
 import os
+import queue
 import re
 import signal
 import threading
 import time
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from datetime import UTC, datetime
 from pathlib import Path
 from types import FrameType, TracebackType
@@ -66,6 +67,7 @@ CALIBRATION_ATTACHMENT = "calibration.toml"
 _VEHICLE_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]{0,63}$")
 _COMPRESSION = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none": CompressionType.NONE}
 _fdatasync = getattr(os, "fdatasync", os.fsync)
+_BACKGROUND_QUEUE = 256  # blocks waiting for the writer thread (back-pressure beyond that)
 
 
 def _version() -> str:
@@ -148,6 +150,11 @@ class Recorder:
             ``headingkit.vehicle`` in every file.
         settings: :class:`RecordingSettings`.
         handle_signals: turn SIGINT/SIGTERM into a clean finish (only when entered in the main thread).
+        background: hand the writing (message records, chunk compression, file writes) to a writer thread, so that
+            a batch job (``headingkit replay``) computes while the previous blocks are compressed — zstd and the
+            CRC release the GIL. Messages are encoded in the caller's thread and written in call order; an error
+            of the writer is raised by the next call (or ``close``). Live recording stays in the caller's thread,
+            where crash safety is simplest to reason about.
 
     Use::
 
@@ -166,6 +173,7 @@ class Recorder:
         config: Any = None,
         settings: RecordingSettings | None = None,
         handle_signals: bool = True,
+        background: bool = False,
     ) -> None:
         self.settings = settings if settings is not None else RecordingSettings()
         if not isinstance(vehicle, str) or not _VEHICLE_RE.match(vehicle):
@@ -187,6 +195,7 @@ class Recorder:
         self._closed = False
         self._paths: list[Path] = []
         self._calibration: tuple[bytes, int] | None = None
+        self._calibration_seen: bytes | None = None
         self._syncer: _Syncer | None = None
         self._interval_ns = self.settings.flush_interval_ns
         self._interval_s = self.settings.chunk_flush_interval_s
@@ -199,6 +208,10 @@ class Recorder:
         self._old_handlers: dict[int, Any] = {}
         self.messages_written = 0
         self.bytes_written = 0
+        self._background = background
+        self._jobs: queue.Queue[tuple[Callable[..., None], tuple[Any, ...]] | None] | None = None
+        self._writer: threading.Thread | None = None
+        self._writer_error: BaseException | None = None
 
     # ---------------------------------------------------------------------------------------------- lifecycle
     def __enter__(self) -> Recorder:
@@ -225,11 +238,54 @@ class Recorder:
                 self._syncer.stop()
                 self._syncer = None
             raise
+        if self._background:
+            self._jobs = queue.Queue(maxsize=_BACKGROUND_QUEUE)
+            self._writer = threading.Thread(target=self._write_jobs, name="headingkit-writer", daemon=True)
+            self._writer.start()
+
+    def _write_jobs(self) -> None:
+        jobs = self._jobs
+        if jobs is None:  # pragma: no cover - started by open()
+            return
+        while True:
+            job = jobs.get()
+            if job is None:
+                return
+            if self._writer_error is None:
+                fn, args = job
+                try:
+                    fn(*args)
+                except BaseException as err:  # kept for the caller; later jobs are skipped, the file is finished
+                    self._writer_error = err
+
+    def _submit(self, fn: Callable[..., None], *args: Any) -> None:
+        """Run a write now, or queue it for the writer thread (background mode)."""
+        jobs = self._jobs
+        if jobs is None:
+            fn(*args)
+            return
+        self._raise_writer_error()
+        jobs.put((fn, args))
+
+    def _raise_writer_error(self) -> None:
+        err = self._writer_error
+        if err is not None:
+            if isinstance(err, RecordingError):
+                raise RecordingError(str(err)) from err
+            raise RecordingError(f"recording failed in the writer thread: {type(err).__name__}: {err}") from err
+
+    def _stop_writer(self) -> None:
+        if self._writer is not None and self._jobs is not None:
+            self._jobs.put(None)
+            self._writer.join()
+            self._writer = None
+            self._jobs = None
 
     def close(self, *, _raise_pending: bool = True) -> None:
         """Finish the current file (summary, footer), sync it and close it. Idempotent."""
         self._closing = True
         try:
+            self._stop_writer()  # every queued write is in the file before it is finished
             with self._lock:
                 if self._file is not None:
                     f, self._file = self._file, None
@@ -244,6 +300,8 @@ class Recorder:
         if _raise_pending and self._pending_signal is not None:
             signum, self._pending_signal = self._pending_signal, None
             _raise_for_signal(signum)
+        if _raise_pending:
+            self._raise_writer_error()
 
     @property
     def path(self) -> Path | None:
@@ -266,7 +324,7 @@ class Recorder:
             t_ns = _as_ns(t_ns)
         if t_ns < 0:
             raise RecordingError(f"t_ns={t_ns} on {topic}: MCAP log times must be ≥ 0")
-        self._append(((topic, _encode(topic, t_ns, message)),), t_ns)
+        self._submit(self._append, ((topic, _encode(topic, t_ns, message)),), t_ns)
 
     def write_many(
         self, t_ns: int, messages: Mapping[str, Mapping[str, Any]] | Iterable[tuple[str, Mapping[str, Any]]]
@@ -283,7 +341,7 @@ class Recorder:
         items = messages.items() if isinstance(messages, Mapping) else messages
         encoded = [(topic, _encode(topic, t_ns, message)) for topic, message in items]
         if encoded:
-            self._append(encoded, t_ns)
+            self._submit(self._append, encoded, t_ns)
 
     def write_block(self, topic: str, t_ns: ArrayLike, columns: Mapping[str, ArrayLike]) -> None:
         """Record one message per entry of ``t_ns`` (int ns, (N,)) on a binary topic, from field columns.
@@ -298,7 +356,8 @@ class Recorder:
         layout = _binary_layout(topic)
         times = _as_ns_array(t_ns, topic)
         if times.size:
-            self._append_block(topic, times, layout.encode(times, columns).view(np.uint8).reshape(times.size, -1))
+            rows = layout.encode(times, columns).view(np.uint8).reshape(times.size, -1)
+            self._submit(self._append_block, topic, times, rows)
 
     def write_rows(self, topic: str, t_ns: ArrayLike, rows: np.ndarray) -> None:
         """Record already-encoded binary messages ((N, size) uint8, e.g. rows read from another recording)."""
@@ -311,7 +370,7 @@ class Recorder:
         if times.size and data.shape[1] != layout.size:
             raise RecordingError(f"{topic}: rows of {data.shape[1]} bytes, the layout has {layout.size}")
         if times.size:
-            self._append_block(topic, times, data)
+            self._submit(self._append_block, topic, times, np.array(data, copy=self._background))
 
     def _append_block(self, topic: str, times: np.ndarray, rows: np.ndarray) -> None:
         """Add a block of one binary topic under the lock (see :meth:`_append`)."""
@@ -324,6 +383,7 @@ class Recorder:
                 f = self._file
                 if f is None:
                     raise RecordingError("recorder is not open (use it as a context manager)")
+                f = self._before_write(f, int(times[0]))
                 channel_id = f.channels.get(topic) or self._register(f, topic)
                 first = f.sequences[channel_id] + 1
                 f.sequences[channel_id] += times.size
@@ -341,14 +401,27 @@ class Recorder:
             signum, self._pending_signal = self._pending_signal, None
             _raise_for_signal(signum)
 
+    def _before_write(self, f: _OpenFile, t_first: int) -> _OpenFile:
+        """Data starting a flush interval after the open chunk's earliest message closes that chunk first, so that
+        blocks (and the samples of one instant) are not split across chunks. Returns the file to write to."""
+        if f.chunk_start_ns is not None and t_first - f.chunk_start_ns >= self._interval_ns:
+            self._flush_chunk(f, t_first)
+            if self._file is None:  # pragma: no cover - _flush_chunk always leaves a file open
+                raise RecordingError("recorder lost its file")
+            return self._file
+        return f
+
     def _after_write(self, f: _OpenFile, t_first: int, t_ns: int) -> None:
-        """Start the chunk timers on a chunk's first write; flush the chunk when it spans the flush interval."""
+        """Track the open chunk's earliest data time; flush the chunk once it spans the flush interval (data or
+        wall time)."""
         if f.chunk_start_ns is None:
             if f.first_ns is None:
                 f.first_ns = t_first
             f.chunk_start_ns = t_first
             f.chunk_start_mono = time.monotonic()
-        elif t_ns - f.chunk_start_ns >= self._interval_ns or time.monotonic() - f.chunk_start_mono >= self._interval_s:
+            return
+        f.chunk_start_ns = min(f.chunk_start_ns, t_first)
+        if t_ns - f.chunk_start_ns >= self._interval_ns or time.monotonic() - f.chunk_start_mono >= self._interval_s:
             self._flush_chunk(f, t_ns)
 
     def _append(self, encoded: Sequence[tuple[str, bytes]], t_ns: int) -> None:
@@ -361,6 +434,7 @@ class Recorder:
                 f = self._file
                 if f is None:
                     raise RecordingError("recorder is not open (use it as a context manager)")
+                f = self._before_write(f, t_ns)
                 channels, sequences = f.channels, f.sequences
                 try:
                     if len(encoded) == 1:
@@ -406,16 +480,23 @@ class Recorder:
         """
         data = _calibration_toml(calibration)
         t_ns = _as_ns(t_ns)
+        if self._calibration_seen == data:  # the caller's view: the writer thread may not have attached it yet
+            return False
+        self._calibration_seen = data
+        self._submit(self._set_calibration, data, t_ns)
+        return True
+
+    def _set_calibration(self, data: bytes, t_ns: int) -> None:
         with self._lock:
-            if self._calibration is not None and self._calibration[0] == data:
-                return False
             self._calibration = (data, t_ns)
             if self._file is not None:
                 self._add_calibration(self._file)
-        return True
 
     def flush(self) -> None:
         """Close and flush the open chunk now (e.g. before a risky operation or when data pauses)."""
+        self._submit(self._flush_now)
+
+    def _flush_now(self) -> None:
         with self._lock:
             if self._file is not None:
                 self._flush_chunk(self._file, None)

@@ -24,7 +24,7 @@ from headingkit.simulation import simulate
 
 REPO = Path(__file__).resolve().parents[2]
 DURATION_S = 150.0  # enough for ≥ one full circle each way (azimuth coverage 100 %) and keeps the stage fast
-ROTATE_S = 50.0
+ROTATE_S = 40.0  # 150 s → files of 40, 40, 40 and 30 s: the last one long enough to cut inside it
 
 
 @dataclass(frozen=True)

@@ -182,3 +182,42 @@ def test_bad_blocks_are_refused_with_the_field_named(tmp_path: Path) -> None:
             rec.write_block("/heading", np.array([-1, 0, 1]), {})
         with pytest.raises(RecordingError, match="not a per-sample"):
             read_tables(rec.paths, ["/calibration/events"])
+
+
+def test_background_writer_records_the_same_messages(recorded, tmp_path: Path) -> None:
+    """``background=True`` (replay) writes the same messages, in call order, as the caller's thread would."""
+    paths, _ = recorded
+    source = read_tables(paths, BINARY)
+    files = {}
+    for background in (False, True):
+        s = RecordingSettings(directory=str(tmp_path / str(background)), fsync="never")
+        with Recorder(vehicle="van", settings=s, background=background) as rec:
+            rec.attach_calibration({"model": "full", "field_strength": 48.0}, T0)
+            for name in BINARY:
+                table = source[name]
+                for a in range(0, len(table), 100):
+                    rec.write_rows(name, table.t_ns[a : a + 100], table.raw()[a : a + 100])
+            rec.log("info", "done", T0)
+        files[background] = rec.paths
+    a, b = read_tables(files[False], BINARY), read_tables(files[True], BINARY)
+    for name in BINARY:
+        assert a[name].raw().tobytes() == b[name].raw().tobytes() and np.array_equal(a[name].t_ns, b[name].t_ns)
+    assert [m.data["message"] for m in read_messages(files[True], "/log")] == ["done"]
+
+
+def test_background_writer_errors_reach_the_caller(tmp_path: Path) -> None:
+    s = RecordingSettings(directory=str(tmp_path), fsync="never")
+    rec = Recorder(vehicle="van", settings=s, background=True)
+    rec.open()
+    t = T0 + np.arange(3)
+
+    def broken(*args: object) -> None:
+        raise OSError(28, "No space left on device")
+
+    rec._file.writer.add_block = broken  # type: ignore[union-attr]  # the disk fills up under the writer thread
+    rec.write_block("/heading", t, {})
+    with pytest.raises(RecordingError, match="No space left on device"):
+        for _ in range(1000):  # the error surfaces at the next call once the writer thread has hit it
+            rec.write_block("/heading", t, {})
+    with pytest.raises(RecordingError, match="No space left on device"):
+        rec.close()
