@@ -225,18 +225,21 @@ def preintegrate(
     time_error = dt <= 0.0
     if first_is_init and n:
         time_error[0] = False
-    dt_used = np.where(gap | time_error, 0.0, dt)
+    not_used = gap | time_error
+    dt_used = np.where(not_used, 0.0, dt) if not_used.any() else dt
 
     epoch = np.floor(t_run * rate_hz).astype(np.int64)
     idx = np.arange(n)
     new_epoch = epoch != np.concatenate(([carry.epoch], epoch[:-1]))
-    start = np.maximum.accumulate(np.where(new_epoch, idx, -1))
-    count = np.where(start >= 0, idx - start, carry.n_in_epoch + idx)
+    # Integer selections as exact integer arithmetic (cheaper than np.where): (i + 1) · c − 1 is i where c, else −1.
+    start = np.maximum.accumulate((idx + 1) * new_epoch - 1)
+    started = start >= 0
+    count = idx - start * started + carry.n_in_epoch * ~started
     sub = count // cap
     new_block = new_epoch | (sub != np.concatenate(([carry.sub], sub[:-1])))
     row = np.cumsum(new_block)
-    row_start = np.maximum.accumulate(np.where(new_block, idx, 0))
-    pos = np.where(row == 0, idx, idx - row_start) + 1  # slot 0 holds the carried value of row 0
+    row_start = np.maximum.accumulate(idx * new_block)
+    pos = idx - row_start * (row != 0) + 1  # slot 0 holds the carried value of row 0
     n_rows = int(row[-1]) + 1 if n else 1
     width = int(pos.max()) + 1 if n else 1
 
@@ -249,7 +252,8 @@ def preintegrate(
     r = rotmat_v(prefix)
 
     x = np.zeros((n, N_FEATURES))
-    raw = np.where(acc_ok[:, None], acc, 0.0)  # rest detection looks at the accelerometer as measured
+    acc_all, mag_all = acc_ok.all(), mag_ok.all()
+    raw = acc if acc_all else np.where(acc_ok[:, None], acc, 0.0)  # rest detection: the accelerometer as measured
     if speed is not None and n:
         known = np.isfinite(speed) & acc_ok
         v = np.where(known, speed, 0.0)
@@ -261,8 +265,8 @@ def preintegrate(
         x[:, SPEED_SUM] = v
         x[:, SPEED_N] = known
         x[:, FWD_ROT] = r[:, :, 0] * known[:, None]
-    a = np.where(acc_ok[:, None], acc, 0.0)
-    m_ = np.where(mag_ok[:, None], mag, 0.0)
+    a = acc if acc_all else np.where(acc_ok[:, None], acc, 0.0)
+    m_ = mag if mag_all else np.where(mag_ok[:, None], mag, 0.0)
     a_norm = norm3_v(a)
     w2 = gyr[:, 0] * gyr[:, 0] + gyr[:, 1] * gyr[:, 1] + gyr[:, 2] * gyr[:, 2]
     x[:, ACC_LOCAL] = matvec_v(r, a)
@@ -279,7 +283,7 @@ def preintegrate(
     x[:, MAG_N] = mag_ok
     x[:, MAG_HINT] = hint
     x[:, DT] = dt_used
-    x[:, GAP] = np.where(gap, dt, 0.0)
+    x[:, GAP] = np.where(gap, dt, 0.0) if not_used.any() else 0.0
     x[:, W2DT] = w2 * dt_used
     x[:, A_MAT] = (r * dt_used[:, None, None]).reshape(n, 9)
 
