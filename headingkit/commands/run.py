@@ -31,6 +31,15 @@ if TYPE_CHECKING:  # the stages are imported when a command runs, so `headingkit
 DEFAULT_SIM_VEHICLE = Path("configs/simulated.toml")
 """Vehicle config used by ``run --simulate`` when ``--vehicle`` is not given."""
 
+
+def default_sim_vehicle() -> Path:
+    """``configs/simulated.toml`` of the working directory, else the one shipped in the source tree (so that
+    ``headingkit run --simulate`` works from any directory with the editable install the README uses)."""
+    if DEFAULT_SIM_VEHICLE.is_file():
+        return DEFAULT_SIM_VEHICLE
+    shipped = Path(__file__).resolve().parents[2] / DEFAULT_SIM_VEHICLE
+    return shipped if shipped.is_file() else DEFAULT_SIM_VEHICLE
+
 SIMULATED_VEHICLE_ERRORS_SEED = 0
 """Sensor-error seed of the built-in simulated vehicle (its shipped calibration was fitted for these errors)."""
 
@@ -196,7 +205,7 @@ def register(app: typer.Typer) -> None:
         if vehicle is None:
             if not simulate_:
                 raise InputError(f"{modes[0]} needs --vehicle configs/<vehicle>.toml")
-            vehicle = DEFAULT_SIM_VEHICLE
+            vehicle = default_sim_vehicle()
         config = load_config(vehicle)
         if interface is not None or can_channel is not None:
             changes: dict[str, Any] = {}

@@ -12,6 +12,7 @@ with the truth (simulations, or a reference INS logged on that topic).
 
 from __future__ import annotations
 
+import concurrent.futures
 import os
 import shutil
 import tempfile
@@ -30,7 +31,7 @@ from headingkit.conventions import wrap_180
 from headingkit.errors import InputError, RecordingError, SourceError
 from headingkit.offline.data import _classify, salvage_note
 from headingkit.pipeline import Pipeline
-from headingkit.recording import Recorder, RecordingSettings, Table, read_tables
+from headingkit.recording import Recorder, RecordingSettings, Table, open_recording, read_tables
 
 __all__ = ["COPIED_TOPICS", "ReplayResult", "heading_stats", "replay"]
 
@@ -39,6 +40,9 @@ COPIED_TOPICS = ("/can/rx", "/truth/pose", "/truth/sensor")
 
 BLOCK_SAMPLES = 2000
 """Samples per pipeline block (performance only; the pipeline's numbers do not depend on the split)."""
+
+READ_WINDOW_NS = 60_000_000_000
+"""Log time read at once, ns: the next minute is read in a background thread while one is processed."""
 
 ProgressCallback = Callable[[float], None]
 
@@ -189,54 +193,101 @@ def _replay_mcap(
 ) -> None:
     timer = _Timer()
     t0 = time.perf_counter()
-    try:
-        tables = read_tables(
-            files,
-            ["/imu/raw", "/heading", *COPIED_TOPICS],
-            on_salvage=lambda rep: result.notes.append(salvage_note(rep)),
-        )
-    except RecordingError as err:
-        raise SourceError(f"cannot read {', '.join(map(str, files))}: {err}") from err
-    imu = tables["/imu/raw"]
-    t_ns = imu.t_ns
-    keep = np.ones(t_ns.shape[0], dtype=bool)
-    keep[1:] = np.diff(t_ns) > 0  # overlapping files repeat samples: one sample per time
-    t_ns = t_ns[keep]
-    gyr, acc, mag, speed = (np.asarray(imu[k][keep], dtype=float) for k in ("gyr", "acc", "mag", "speed_mps"))
-    copied = [tables[topic] for topic in COPIED_TOPICS if len(tables[topic])]
-    t0 = timer.add("read", t0)
-    n = t_ns.shape[0]
-    new_h = np.empty(n)
-    cursors = [0] * len(copied)
-    t = t_ns / 1e9
-    for a in range(0, n, block_samples):
-        b = min(n, a + block_samples)
-        sp = speed[a:b]
-        output = pipeline.process(t[a:b], gyr[a:b], acc[a:b], mag[a:b], None if np.isnan(sp).all() else sp)
-        new_h[a:b] = output.heading.heading_deg
-        t0 = timer.add("pipeline+record", t0)
-        # the raw topics of the same time span, so the new file's chunks hold the same seconds as the old one's
-        end = int(t_ns[b - 1]) if b < n else None
-        for k, table in enumerate(copied):
-            stop = len(table) if end is None else int(np.searchsorted(table.t_ns, end, side="right"))
-            if stop > cursors[k]:
-                rec.write_rows(table.topic, table.t_ns[cursors[k] : stop], table.raw()[cursors[k] : stop])
-                result.copied += stop - cursors[k]
-                cursors[k] = stop
-        t0 = timer.add("copy", t0)
-        result.samples += b - a
-        if progress is not None:
-            progress(b / n)
+    notes: dict[str, None] = {}
+    windows = _windows(files, READ_WINDOW_NS)
+
+    def read(window: tuple[int, int]) -> dict[str, Table]:
+        try:
+            return read_tables(
+                files,
+                ["/imu/raw", "/heading", *COPIED_TOPICS],
+                *window,
+                on_salvage=lambda rep: notes.setdefault(salvage_note(rep)),
+            )
+        except RecordingError as err:
+            raise SourceError(f"cannot read {', '.join(map(str, files))}: {err}") from err
+
+    new_h: list[np.ndarray] = []
+    old_h: list[np.ndarray] = []
+    true_h: list[np.ndarray] = []
+    t_first = t_last = prev_ns = None
+    span = max(1, windows[-1][1] - windows[0][0]) if windows else 1
+    # The next window is read (decompressed, CRC-checked, cut into columns) while this one is processed.
+    with concurrent.futures.ThreadPoolExecutor(max_workers=1, thread_name_prefix="headingkit-reader") as pool:
+        future = pool.submit(read, windows[0]) if windows else None
+        for w in range(len(windows)):
+            tables = future.result() if future is not None else {}
+            future = pool.submit(read, windows[w + 1]) if w + 1 < len(windows) else None  # only one window ahead
+            imu = tables["/imu/raw"]
+            t_ns = imu.t_ns
+            keep = np.ones(t_ns.shape[0], dtype=bool)
+            keep[1:] = np.diff(t_ns) > 0  # overlapping files repeat samples: one sample per time
+            if prev_ns is not None and t_ns.size:
+                keep &= t_ns > prev_ns
+            t_ns = t_ns[keep]
+            gyr, acc, mag, speed = (np.asarray(imu[k][keep], dtype=float) for k in ("gyr", "acc", "mag", "speed_mps"))
+            copied = [tables[topic] for topic in COPIED_TOPICS if len(tables[topic])]
+            t0 = timer.add("read", t0)
+            n = t_ns.shape[0]
+            cursors = [0] * len(copied)
+            t = t_ns / 1e9
+            h = np.empty(n)
+            for a in range(0, n, block_samples):
+                b = min(n, a + block_samples)
+                sp = speed[a:b]
+                output = pipeline.process(t[a:b], gyr[a:b], acc[a:b], mag[a:b], None if np.isnan(sp).all() else sp)
+                h[a:b] = output.heading.heading_deg
+                t0 = timer.add("pipeline+record", t0)
+                # the raw topics of the same time span, so the new file's chunks hold the same seconds as the old's
+                end = int(t_ns[b - 1]) if b < n else None
+                for k, table in enumerate(copied):
+                    stop = len(table) if end is None else int(np.searchsorted(table.t_ns, end, side="right"))
+                    if stop > cursors[k]:
+                        rec.write_rows(table.topic, table.t_ns[cursors[k] : stop], table.raw()[cursors[k] : stop])
+                        result.copied += stop - cursors[k]
+                        cursors[k] = stop
+                t0 = timer.add("copy", t0)
+                result.samples += b - a
+                if progress is not None:
+                    progress(min(1.0, (int(t_ns[b - 1]) - windows[0][0]) / span))
+            for k, table in enumerate(copied):  # raw messages after the window's last sample
+                if cursors[k] < len(table):
+                    rec.write_rows(table.topic, table.t_ns[cursors[k] :], table.raw()[cursors[k] :])
+                    result.copied += len(table) - cursors[k]
+            if n:
+                t_first = int(t_ns[0]) if t_first is None else t_first
+                t_last = prev_ns = int(t_ns[-1])
+                new_h.append(h)
+                old_h.append(_at_times(tables["/heading"], "heading_deg", t_ns))
+                true_h.append(_at_times(tables["/truth/pose"], "heading_deg", t_ns))
+            t0 = timer.add("copy", t0)
+    result.notes.extend(notes)
     result.time_s = timer.totals
-    if n == 0:
+    if t_first is None or t_last is None:
         return
-    result.duration_s = float((t_ns[-1] - t_ns[0]) / 1e9)
-    h_old = _at_times(tables["/heading"], "heading_deg", t_ns)
-    result.stats["new_vs_old"] = heading_stats(new_h - h_old)
-    if len(tables["/truth/pose"]):
-        h_true = _at_times(tables["/truth/pose"], "heading_deg", t_ns)
-        result.stats["new_vs_truth"] = heading_stats(new_h - h_true)
+    result.duration_s = float((t_last - t_first) / 1e9)
+    h_new, h_old, h_true = (np.concatenate(x) for x in (new_h, old_h, true_h))
+    result.stats["new_vs_old"] = heading_stats(h_new - h_old)
+    if np.isfinite(h_true).any():
+        result.stats["new_vs_truth"] = heading_stats(h_new - h_true)
         result.stats["old_vs_truth"] = heading_stats(h_old - h_true)
+
+
+def _windows(files: list[Path], width_ns: int) -> list[tuple[int, int]]:
+    """Consecutive ``[lo, hi)`` log-time windows covering every message of ``files``."""
+    starts, ends = [], []
+    for p in files:
+        try:
+            c = open_recording(p)
+        except RecordingError as err:
+            raise SourceError(f"cannot read {p}: {err}") from err
+        if c.start_ns is not None and c.end_ns is not None:
+            starts.append(c.start_ns)
+            ends.append(c.end_ns)
+    if not starts:
+        return []
+    lo, end = min(starts), max(ends) + 1
+    return [(a, min(a + width_ns, end)) for a in range(lo, end, width_ns)]
 
 
 def _at_times(table: Table, name: str, t_ns: np.ndarray) -> np.ndarray:

@@ -240,3 +240,10 @@ def test_sigterm_stops_a_live_run_cleanly(tmp_path: Path) -> None:
     summary = info(_only_mcap(tmp_path))
     assert summary.finished
     assert summary.duration_s > 1.0
+
+
+def test_simulate_works_from_any_directory(cli, tmp_path) -> None:  # type: ignore[no-untyped-def]
+    """`headingkit run --simulate` outside the source tree finds the shipped simulated vehicle; logs go to ./logs."""
+    result = cli("run", "--simulate", "--duration", "2", "--quiet", cwd=tmp_path)
+    assert result.returncode == 0, result.stderr
+    assert len(list((tmp_path / "logs" / "simulated").glob("*.mcap"))) == 1
