@@ -73,8 +73,13 @@ class FilterState:
             acc_lowpass=list(self.acc_lowpass),
             acc_bias=list(self.acc_bias),
             last_outcome=self.last_outcome,
-            last_output=None if self.last_output is None else {k: np.copy(v) for k, v in self.last_output.items()},
+            last_output=None if self.last_output is None else _copy_held(self.last_output),
         )
+
+
+def _copy_held(values: dict[str, Any]) -> dict[str, Any]:
+    """Copy of held outputs: arrays copied, numpy scalars (immutable) shared."""
+    return {k: v.copy() if isinstance(v, np.ndarray) else v for k, v in values.items()}
 
 
 def _as_samples(name: str, value: ArrayLike, n: int | None, width: int | None) -> FloatArray:

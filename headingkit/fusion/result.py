@@ -127,9 +127,15 @@ class HeadingResult:
 
     @staticmethod
     def concatenate(parts: list[HeadingResult]) -> HeadingResult:
-        """Join results of consecutive calls."""
-        names = [f.name for f in fields(HeadingResult) if f.name != "final_state"]
+        """Join results of consecutive calls (without ``final_state``). A single part without one is returned as
+        it is (its arrays are not copied)."""
+        if len(parts) == 1 and parts[0].final_state is None:
+            return parts[0]
+        names = _ARRAY_FIELDS
         return HeadingResult(**{k: np.concatenate([getattr(p, k) for p in parts]) for k in names})
+
+
+_ARRAY_FIELDS = tuple(f.name for f in fields(HeadingResult) if f.name != "final_state")
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)

@@ -152,3 +152,14 @@ def test_scalar_chain_equals_grid_chain(n: int) -> None:
     grid = pi._chain_grid(increments, row, pos, n_rows, width, carried)
     for got, want in zip(scalar, grid, strict=True):
         assert np.array_equal(got, want)
+
+
+def test_concatenate_of_one_part_is_that_part_and_of_several_the_joined_arrays(short_drive: SimulatedDrive) -> None:
+    d = short_drive
+    filt = HeadingFilter(FusionSettings())
+    a = filt.process(d.t[:300], d.gyr[:300], d.acc[:300], d.mag[:300])
+    b = filt.process(d.t[300:320], d.gyr[300:320], d.acc[300:320], d.mag[300:320])
+    assert HeadingResult.concatenate([b]) is b
+    joined = HeadingResult.concatenate([a, b])
+    for k in ("quat", "heading_deg", "mag_rejected", "acc_innovation"):
+        assert np.array_equal(getattr(joined, k), np.concatenate([getattr(a, k), getattr(b, k)]), equal_nan=True)
