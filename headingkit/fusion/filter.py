@@ -367,7 +367,8 @@ class HeadingFilter:
         gmat = (t[:, :, 0] + t[:, :, 1]) + t[:, :, 2]
         delta = -pi.matvec_v(gmat, b)
         qk = pi.qmul_v(pi.qexp_v(delta), pi.qmul_v(qs, pre.prefix))
-        qn = np.sqrt(qk[:, 0] * qk[:, 0] + qk[:, 1] * qk[:, 1] + qk[:, 2] * qk[:, 2] + qk[:, 3] * qk[:, 3])
+        sq = qk * qk
+        qn = np.sqrt(((sq[:, 0] + sq[:, 1]) + sq[:, 2]) + sq[:, 3])
         qk /= np.where(qk[:, 0] < 0.0, -qn, qn)[:, None]
         tau, gap = pre.cumsum[:, pi.DT], pre.cumsum[:, pi.GAP]
         grow_att = c.gyro_var * tau + c.scale_var * pre.cumsum[:, pi.W2DT] + c.gap_var_rate * gap * gap

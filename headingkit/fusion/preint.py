@@ -105,12 +105,14 @@ def matvec_v(r: FloatArray, v: FloatArray) -> FloatArray:
 
 def norm3_v(v: FloatArray) -> FloatArray:
     """Euclidean norms of (n, 3) vectors, summed in a fixed order."""
-    return np.sqrt(v[:, 0] * v[:, 0] + v[:, 1] * v[:, 1] + v[:, 2] * v[:, 2])
+    sq = v * v
+    return np.sqrt((sq[:, 0] + sq[:, 1]) + sq[:, 2])  # type: ignore[no-any-return]
 
 
 # The two forms of the prefix chain give the same numbers (the same products and sums per sample); the scalar one
 # (one Python product per sample) is cheaper than the grid (one numpy product per block slot) for few samples.
 _CHAIN_SCALAR_PER_SLOT = 12
+_STACKED_MAX = 256  # up to this many samples the feature norms and rotations are done stacked (fewer numpy calls)
 
 
 def _chain_grid(
@@ -265,12 +267,29 @@ def preintegrate(
         x[:, SPEED_SUM] = v
         x[:, SPEED_N] = known
         x[:, FWD_ROT] = r[:, :, 0] * known[:, None]
-    a = acc if acc_all else np.where(acc_ok[:, None], acc, 0.0)
+    a = acc if acc_all else np.where(acc_ok[:, None], acc, 0.0)  # compensated
     m_ = mag if mag_all else np.where(mag_ok[:, None], mag, 0.0)
-    a_norm = norm3_v(a)
-    w2 = gyr[:, 0] * gyr[:, 0] + gyr[:, 1] * gyr[:, 1] + gyr[:, 2] * gyr[:, 2]
-    x[:, ACC_LOCAL] = matvec_v(r, a)
-    raw_norm = norm3_v(raw)
+    if n <= _STACKED_MAX:
+        # Few samples: the four vectors whose norms are needed in one array, one product and two sums for all (the
+        # same sums in the same order as norm3_v), and a and m rotated into the block-start frame in one product.
+        vecs = np.empty((4, n, 3))
+        vecs[0], vecs[1], vecs[2], vecs[3] = a, m_, raw, gyr
+        sq = vecs * vecs
+        sq2 = (sq[..., 0] + sq[..., 1]) + sq[..., 2]  # |a|², |m|², |raw|², |ω|²
+        a_norm, m_norm, raw_norm = np.sqrt(sq2[:3])
+        w2 = sq2[3]
+        tr = r * vecs[:2, :, None, :]  # tr[s, k, i, j] = R_k,ij v_s,k,j
+        a_local, m_local = (tr[..., 0] + tr[..., 1]) + tr[..., 2]  # = matvec_v(r, a), matvec_v(r, m_)
+        x[:, ACC_LOCAL] = a_local
+        x[:, MAG_LOCAL] = m_local
+        x[:, MAG_NORM] = m_norm
+    else:  # many samples: fewer temporaries
+        a_norm = norm3_v(a)
+        w2 = gyr[:, 0] * gyr[:, 0] + gyr[:, 1] * gyr[:, 1] + gyr[:, 2] * gyr[:, 2]
+        x[:, ACC_LOCAL] = matvec_v(r, a)
+        raw_norm = norm3_v(raw)
+        x[:, MAG_LOCAL] = matvec_v(r, m_)
+        x[:, MAG_NORM] = norm3_v(m_)
     x[:, ACC_BODY] = raw
     x[:, ACC_NORM] = a_norm
     x[:, ACC_NORM2] = raw_norm * raw_norm
@@ -278,8 +297,6 @@ def preintegrate(
     x[:, GYR] = gyr
     x[:, GYR_NORM2] = w2
     x[:, GYR_N] = 1.0
-    x[:, MAG_LOCAL] = matvec_v(r, m_)
-    x[:, MAG_NORM] = norm3_v(m_)
     x[:, MAG_N] = mag_ok
     x[:, MAG_HINT] = hint
     x[:, DT] = dt_used

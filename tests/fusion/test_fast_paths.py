@@ -163,3 +163,33 @@ def test_concatenate_of_one_part_is_that_part_and_of_several_the_joined_arrays(s
     joined = HeadingResult.concatenate([a, b])
     for k in ("quat", "heading_deg", "mag_rejected", "acc_innovation"):
         assert np.array_equal(getattr(joined, k), np.concatenate([getattr(a, k), getattr(b, k)]), equal_nan=True)
+
+
+@pytest.mark.parametrize("n", (1, 20, 200))
+@pytest.mark.parametrize("with_speed", [False, True])
+def test_stacked_features_equal_the_column_by_column_ones(
+    n: int, with_speed: bool, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Small calls compute the feature norms and rotations stacked; large ones column by column."""
+    rng = np.random.default_rng(80 + n)
+    t = 100.0 + np.cumsum(rng.uniform(0.0, 0.01, n))
+    t[n // 2 :: 7] = t[n // 2 - 1] if n > 2 else t[0]  # dt = 0: not integrated
+    gyr, acc, mag = rng.normal(size=(n, 3)) * 0.3, rng.normal(size=(n, 3)) * 3.0, rng.normal(size=(n, 3)) * 40.0
+    acc_ok, mag_ok, hint = rng.random(n) > 0.2, rng.random(n) > 0.2, rng.random(n) > 0.9
+    speed = np.where(rng.random(n) > 0.1, rng.uniform(0.0, 30.0, n), np.nan) if with_speed else None
+    carry = pi.BlockCarry(99.99, 999, 0, 3, _unit_quats(rng, 1)[0], rng.normal(size=pi.N_FEATURES))
+
+    def run(stacked_max: int) -> pi.Preintegrated:
+        monkeypatch.setattr(pi, "_STACKED_MAX", stacked_max)
+        pre, _ = pi.preintegrate(t, gyr, acc, mag, acc_ok, mag_ok, hint, carry.copy(), rate_hz=10.0, cap=64,
+                                 max_gap_s=0.5, speed=speed)  # fmt: skip
+        return pre
+
+    stacked, plain = run(10**9), run(0)
+    for name in ("row", "prefix", "cumsum", "row_prefix", "row_sums", "time_error", "gap"):
+        assert np.array_equal(getattr(stacked, name), getattr(plain, name)), name
+
+
+def test_norm3_v_equals_written_out_sum() -> None:
+    v = np.random.default_rng(90).normal(size=(500, 3)) * 30.0
+    assert np.array_equal(pi.norm3_v(v), np.sqrt(v[:, 0] * v[:, 0] + v[:, 1] * v[:, 1] + v[:, 2] * v[:, 2]))
