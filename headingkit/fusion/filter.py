@@ -397,8 +397,15 @@ class HeadingFilter:
             "mag_norm": innov[:, 3].copy(),
             "mag_dip": innov[:, 4].copy(),
         }
-        # Held values: numpy scalars of the 1-D fields (immutable), copies of the rows of the others.
-        self._state.last_output = {k: v[-1] if v.ndim == 1 else v[-1].copy() for k, v in out.items() if k in _HELD}
+        # Held values (the fields not in _NOT_HELD): copies of the last rows, numpy scalars (immutable) of the flags.
+        self._state.last_output = {
+            "quat": qk[-1].copy(),
+            "gyro_bias": b[-1].copy(),
+            "covariance_diag": cov[-1].copy(),
+            "mag_rejected": out["mag_rejected"][-1],
+            "acc_rejected": out["acc_rejected"][-1],
+            "at_rest": out["at_rest"][-1],
+        }
         return out
 
     def _fill_skipped(self, out: dict[str, FloatArray], idx: np.ndarray, prev_last: dict[str, Any] | None) -> None:
@@ -424,7 +431,6 @@ class HeadingFilter:
 _NOT_HELD = frozenset(
     {"t", "skipped", "updated", "time_gap", "acc_innovation", "mag_innovation", "mag_norm", "mag_dip"}
 )
-_HELD = frozenset(FIELDS) - _NOT_HELD
 
 
 def estimate(

@@ -104,14 +104,14 @@ class HeadingResult:
     def from_arrays(cls, out: dict[str, FloatArray], declination_rad: float) -> HeadingResult:
         roll, pitch, heading = _euler_deg(out["quat"])
         true = (heading + math.degrees(declination_rad)) % 360.0
-        extra = {k: (v.astype(bool, copy=False) if k in _BOOL else v) for k, v in out.items()}
+        # The flag arrays are bool already (FIELDS fills them with bools, the filter computes them as bools).
         return cls(
             heading_deg=heading,
             true_heading_deg=np.where(true >= 360.0, 0.0, true),
             roll_deg=roll,
             pitch_deg=pitch,
             heading_sigma_deg=np.degrees(np.sqrt(out["covariance_diag"][:, 2])),
-            **extra,
+            **out,
         )
 
     def __len__(self) -> int:

@@ -193,3 +193,17 @@ def test_stacked_features_equal_the_column_by_column_ones(
 def test_norm3_v_equals_written_out_sum() -> None:
     v = np.random.default_rng(90).normal(size=(500, 3)) * 30.0
     assert np.array_equal(pi.norm3_v(v), np.sqrt(v[:, 0] * v[:, 0] + v[:, 1] * v[:, 1] + v[:, 2] * v[:, 2]))
+
+
+def test_held_outputs_are_every_field_not_listed_as_not_held(short_drive: SimulatedDrive) -> None:
+    from headingkit.fusion.filter import _NOT_HELD
+    from headingkit.fusion.result import FIELDS
+
+    d = short_drive
+    filt = HeadingFilter(FusionSettings())
+    filt.process(d.t[:50], d.gyr[:50], d.acc[:50], d.mag[:50])
+    held = filt.state.last_output
+    assert held is not None and set(held) == set(FIELDS) - _NOT_HELD
+    res = filt.process(d.t[50:53], np.full((3, 3), np.nan), d.acc[50:53], d.mag[50:53])  # skipped: held
+    assert res.skipped.all() and np.array_equal(res.quat, np.repeat(held["quat"][None], 3, axis=0))
+    assert res.mag_rejected.dtype == bool and res.at_rest.dtype == bool
