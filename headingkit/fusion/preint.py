@@ -239,7 +239,7 @@ def preintegrate(
     count = idx - start * started + carry.n_in_epoch * ~started
     sub = count // cap
     new_block = new_epoch | (sub != np.concatenate(([carry.sub], sub[:-1])))
-    row = np.cumsum(new_block)
+    row = new_block.cumsum()
     row_start = np.maximum.accumulate(idx * new_block)
     pos = idx - row_start * (row != 0) + 1  # slot 0 holds the carried value of row 0
     n_rows = int(row[-1]) + 1 if n else 1
@@ -307,7 +307,7 @@ def preintegrate(
     grid_x = np.zeros((n_rows, width, N_FEATURES))
     grid_x[0, 0] = carry.sums
     grid_x[row, pos] = x
-    grid_x = np.cumsum(grid_x, axis=1)  # sequential along the block: same order as one-by-one
+    grid_x = grid_x.cumsum(axis=1)  # sequential along the block: same order as one-by-one
 
     result = Preintegrated(
         row=row,
