@@ -63,8 +63,7 @@ def qmul_v(p: FloatArray, q: FloatArray) -> FloatArray:
 
 def qexp_v(v: FloatArray) -> FloatArray:
     """Quaternions (n, 4) of rotation vectors (n, 3), rad; series near zero."""
-    x, y, z = v[:, 0], v[:, 1], v[:, 2]
-    angle = np.sqrt(x * x + y * y + z * z)
+    angle = norm3_v(v)
     small = angle < 1e-8
     out = np.empty((v.shape[0], 4))
     if small.any():
