@@ -30,6 +30,7 @@ from headingkit.fusion.tilt import tilt_heading
 from headingkit.fusion.update import BlockOutcome, Coefficients, UpdateMemory, update_block
 
 _BATCH_PIECE = 4096  # samples per process() call in estimate(): bounds the preintegration grid's memory
+_GMAT_BROADCAST_MAX = 128  # samples up to which G = R_s A is one broadcast product (same numbers either way)
 
 
 class CalibrationLike(Protocol):
@@ -363,8 +364,14 @@ class HeadingFilter:
         rs = rm[r]
         am = pre.cumsum[:, pi.A_MAT].reshape(-1, 3, 3)
         # G = R_s A_k (fixed summation order: G_ij = (R_i0 A_0j + R_i1 A_1j) + R_i2 A_2j), δ = −G b
-        t = rs[:, :, :, None] * am[:, None, :, :]  # t[k, i, l, j] = R_il A_lj
-        gmat = (t[:, :, 0] + t[:, :, 1]) + t[:, :, 2]
+        if r.shape[0] <= _GMAT_BROADCAST_MAX:  # one broadcast product (few samples) or nine written-out sums
+            t = rs[:, :, :, None] * am[:, None, :, :]  # t[k, i, l, j] = R_il A_lj
+            gmat = (t[:, :, 0] + t[:, :, 1]) + t[:, :, 2]
+        else:
+            gmat = np.empty_like(am)
+            for i in range(3):
+                for j in range(3):
+                    gmat[:, i, j] = rs[:, i, 0] * am[:, 0, j] + rs[:, i, 1] * am[:, 1, j] + rs[:, i, 2] * am[:, 2, j]
         delta = -pi.matvec_v(gmat, b)
         qk = pi.qmul_v(pi.qexp_v(delta), pi.qmul_v(qs, pre.prefix))
         sq = qk * qk

@@ -17,7 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from headingkit.conventions import FloatArray
+from headingkit.conventions import FloatArray, unit_quat_to_matrix
 
 # Columns of the per-sample feature matrix that is summed over a block.
 ACC_LOCAL = slice(0, 3)  # R(P_k) a_k, accelerometer in the block-start frame, m/s²
@@ -86,8 +86,15 @@ _RM_SIGN = np.array([1.0, -1.0, 1.0, 1.0, 1.0, -1.0, -1.0, 1.0, 1.0])
 _RM_DIAG = np.array([0, 4, 8])
 
 
+# Up to this many rows the gathered forms (fewer numpy calls) are faster; above it the written-out ones (fewer
+# temporaries). Both give the same numbers.
+GATHER_MAX = 256
+
+
 def rotmat_v(q: FloatArray) -> FloatArray:
     """Rotation matrices (n, 3, 3) of unit quaternions (n, 4) (bit-identical to ``unit_quat_to_matrix``)."""
+    if q.shape[0] > GATHER_MAX:
+        return unit_quat_to_matrix(q)
     p = q[:, _RM_I] * q[:, _RM_J]
     u = p[:, 9:] * _RM_SIGN
     u += p[:, :9]  # a ± b as a + (±b): the same rounding
@@ -98,6 +105,8 @@ def rotmat_v(q: FloatArray) -> FloatArray:
 
 def matvec_v(r: FloatArray, v: FloatArray) -> FloatArray:
     """``r @ v`` for (n, 3, 3) and (n, 3), summed in a fixed order."""
+    if r.shape[0] > GATHER_MAX:
+        return np.stack([r[:, i, 0] * v[:, 0] + r[:, i, 1] * v[:, 1] + r[:, i, 2] * v[:, 2] for i in range(3)], axis=1)
     t = r * v[:, None, :]
     return (t[..., 0] + t[..., 1]) + t[..., 2]  # type: ignore[no-any-return]
 

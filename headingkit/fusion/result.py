@@ -35,6 +35,7 @@ _BOOL = ("mag_rejected", "acc_rejected", "at_rest", "skipped", "time_gap", "upda
 _EU_I = np.array([0, 1, 0, 2, 0, 2, 2, 1, 3, 3])
 _EU_J = np.array([1, 1, 3, 2, 2, 3, 2, 2, 3, 1])
 _EU_SIGN = np.array([1.0, 1.0, 1.0, 1.0, -1.0])[:, None]
+_EU_GATHER_MAX = 256  # samples up to which the gathered form is faster
 
 
 def _euler_deg(q: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
@@ -43,6 +44,12 @@ def _euler_deg(q: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
     roll = atan2(2 (w x + y z), 1 − 2 (x² + y²)), pitch = asin(2 (w y − z x)), yaw = atan2(2 (w z + x y),
     1 − 2 (y² + z²)).
     """
+    if q.shape[0] > _EU_GATHER_MAX:  # many samples: written out (fewer temporaries, the same numbers)
+        w, x, y, z = q[:, 0], q[:, 1], q[:, 2], q[:, 3]
+        roll = np.degrees(np.arctan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y)))
+        pitch = np.degrees(np.arcsin(np.clip(2 * (w * y - z * x), -1.0, 1.0)))
+        yaw = np.degrees(np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))) % 360.0
+        return roll, pitch, np.where(yaw >= 360.0, 0.0, yaw)
     qt = q.T
     p = qt[_EU_I] * qt[_EU_J]  # (10, n)
     e = p[5:] * _EU_SIGN
