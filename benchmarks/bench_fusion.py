@@ -83,6 +83,7 @@ def main() -> None:
     vq = n / (time.perf_counter() - start)
 
     pieces = {piece: piecewise_rate(drive, mag, settings, piece) for piece in (200, 2000)}
+    pieces[20] = piecewise_rate(drive, mag, settings, 20, n_max=24_000)  # the live loop's 100 ms blocks
 
     n_bare = min(n, 20_000)
     bare = bare_filterpy_rate(n_bare)
@@ -93,8 +94,9 @@ def main() -> None:
     rmse_v = float(np.sqrt(np.mean(err_v**2)))
     print(f"{'headingkit estimate with wheel speed':40s} {hk_v:12,.0f} samples/s   heading RMSE {rmse_v:.2f}° (speed)")
     print(f"{'  same, per CPU second of this process':40s} {hk_v_cpu:12,.0f} samples/s")
-    for piece, rate in pieces.items():
-        print(f"{f'HeadingFilter.process, {piece}-sample calls':40s} {rate:12,.0f} samples/s   (with wheel speed)")
+    for piece, rate in sorted(pieces.items()):
+        label = f"HeadingFilter.process, {piece}-sample calls"
+        print(f"{label:40s} {rate:12,.0f} samples/s   ({piece / rate * 1e6:,.0f} µs per call, wheel speed)")
     print(f"{'vqf.offlineVQF (C++)':40s} {vq:12,.0f} samples/s")
     print(f"{'bare filterpy predict+update per sample':40s} {bare:12,.0f} samples/s   (timed on {n_bare} samples)")
     print(f"one hour of 200 Hz data: headingkit {720_000 / hk:.1f} s, offlineVQF {720_000 / vq:.2f} s")
