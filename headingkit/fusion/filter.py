@@ -30,6 +30,10 @@ from headingkit.fusion.tilt import tilt_heading
 from headingkit.fusion.update import BlockOutcome, Coefficients, UpdateMemory, update_block
 
 _BATCH_PIECE = 4096  # samples per process() call in estimate(): bounds the preintegration grid's memory
+# Columns of the per-block rows of _run: q_nb at the block start, gyro bias, reported variances, the update's
+# innovations (acc x, acc y, mag, |B|, dip) and, with at most _FEW_ROWS blocks, the block-start rotation matrix.
+_ROW_Q, _ROW_B, _ROW_P, _ROW_INNOV, _ROW_R = slice(0, 4), slice(4, 7), slice(7, 13), slice(13, 18), slice(18, 27)
+_FEW_ROWS = 8
 _GMAT_BROADCAST_MAX = 128  # samples up to which G = R_s A is one broadcast product (same numbers either way)
 
 
@@ -310,14 +314,15 @@ class HeadingFilter:
         )
         n_rows = pre.row_sums.shape[0]
         lo = st.last_outcome
-        # Per-row results collected as Python lists and converted once (a numpy row assignment per block costs
-        # more than the conversion of the whole list).
-        list_q: list[Any] = [st.quat]
-        list_b: list[Any] = [st.bias]
-        list_p: list[Any] = [st.covariance.diagonal()[:N_REPORTED].tolist()]
+        # Per-row results collected as one Python list of float rows (see _ROW_*) and converted once (a numpy row
+        # assignment per block costs more than the conversion of the whole list). With few rows the block-start
+        # rotation matrices are computed on floats here too.
+        few = n_rows <= _FEW_ROWS
+        list_rows: list[Any] = [
+            (*st.quat, *st.bias, *st.covariance.diagonal()[:N_REPORTED].tolist(), *(math.nan,) * 5,
+             *(rotmat(st.quat) if few else ()))
+        ]  # fmt: skip
         list_flags: list[Any] = [(lo.mag_rejected, lo.acc_rejected, lo.at_rest)]
-        nan5 = (math.nan,) * 5
-        list_innov: list[Any] = [nan5]  # acc x, acc y, mag, |B|, dip
 
         kf = self._kf
         kf.x = np.zeros(DIM_X)
@@ -330,38 +335,36 @@ class HeadingFilter:
             q, bias, rest_time, lo = update_block(
                 kf, c, q, bias, ref, rest_time, st.acc_lowpass, st.acc_bias, sums_all[r], tuple(prefix_all[r]), False
             )
-            list_q.append(q)
-            list_b.append(bias)
-            list_p.append(kf.P.diagonal()[:N_REPORTED].tolist())
+            list_rows.append(
+                (*q, *bias, *kf.P.diagonal()[:N_REPORTED].tolist(), *lo.acc_innovation, lo.mag_innovation,
+                 lo.mag_norm, lo.mag_dip, *(rotmat(q) if few else ()))
+            )  # fmt: skip
             list_flags.append((lo.mag_rejected, lo.acc_rejected, lo.at_rest))
-            list_innov.append((*lo.acc_innovation, lo.mag_innovation, lo.mag_norm, lo.mag_dip))
-        row_q = np.array(list_q, dtype=float)
-        row_b = np.array(list_b, dtype=float)
-        row_p = np.array(list_p, dtype=float)
+        rows = np.array(list_rows, dtype=float)
         row_flags = np.array(list_flags, dtype=bool)
-        row_innov = np.array(list_innov, dtype=float)
         st.quat, st.bias, st.rest_time, st.last_outcome = q, bias, rest_time, lo
         st.covariance = kf.P.copy()
         st.carry = carry
-        return self._sample_outputs(pre, row_q, row_b, row_p, row_flags, row_innov, acc_ok, mag_ok)
+        return self._sample_outputs(pre, rows, row_flags, acc_ok, mag_ok)
 
     def _sample_outputs(
         self,
         pre: pi.Preintegrated,
-        row_q: FloatArray,
-        row_b: FloatArray,
-        row_p: FloatArray,
+        rows: FloatArray,
         row_flags: np.ndarray,
-        row_innov: FloatArray,
         acc_ok: np.ndarray,
         mag_ok: np.ndarray,
     ) -> dict[str, Any]:
-        """The output fields (all but ``t``) of the processed samples (``acc_ok``, ``mag_ok``: theirs)."""
+        """The output fields (all but ``t``) of the processed samples (``acc_ok``, ``mag_ok``: theirs); ``rows``
+        holds the per-block values (columns ``_ROW_*``), ``row_flags`` the per-block flags."""
         c, r = self._coef, pre.row
-        qs, b = row_q[r], row_b[r]
-        # One matrix per block, gathered (elementwise: the same numbers; few blocks: the float form is cheaper).
-        rm = pi.rotmat_v(row_q) if len(row_q) > 8 else np.array([rotmat(q) for q in row_q.tolist()]).reshape(-1, 3, 3)
-        rs = rm[r]
+        per = rows[r]  # every block value gathered to its samples at once
+        qs, b = per[:, _ROW_Q], per[:, _ROW_B].copy()
+        # One rotation matrix per block, gathered (elementwise: the same numbers as one per sample).
+        if rows.shape[1] > _ROW_R.start:
+            rs = per[:, _ROW_R].reshape(-1, 3, 3)
+        else:
+            rs = pi.rotmat_v(np.ascontiguousarray(rows[:, _ROW_Q]))[r]
         am = pre.cumsum[:, pi.A_MAT].reshape(-1, 3, 3)
         # G = R_s A_k (fixed summation order: G_ij = (R_i0 A_0j + R_i1 A_1j) + R_i2 A_2j), δ = −G b
         if r.shape[0] <= _GMAT_BROADCAST_MAX:  # one broadcast product (few samples) or nine written-out sums
@@ -380,7 +383,7 @@ class HeadingFilter:
         tau, gap = pre.cumsum[:, pi.DT], pre.cumsum[:, pi.GAP]
         grow_att = c.gyro_var * tau + c.scale_var * pre.cumsum[:, pi.W2DT] + c.gap_var_rate * gap * gap
         grow_bias = c.bias_walk_var * (tau + gap)
-        cov = row_p[r]
+        cov = per[:, _ROW_P].copy()
         cov[:, :3] = np.minimum(cov[:, :3] + grow_att[:, None], math.pi**2)
         cov[:, 3:] += grow_bias[:, None]
         first_in_row = np.empty(r.shape, bool)
@@ -388,7 +391,7 @@ class HeadingFilter:
         if r.size:
             first_in_row[0] = r[0] > 0
         flags = row_flags[r]
-        innov = np.where(first_in_row[:, None], row_innov[r], np.nan)
+        innov = np.where(first_in_row[:, None], per[:, _ROW_INNOV], np.nan)
         out = {
             "quat": qk,
             "gyro_bias": b,
