@@ -234,7 +234,7 @@ class HeadingFilter:
             mag_ok &= ~(np.abs(m_raw) >= 0.999 * s.mag_range).any(axis=1)
             mag_ok &= pi.norm3_v(m_clean) >= s.mag_min_norm
 
-        idx = np.flatnonzero(valid)
+        idx = np.arange(n) if valid.all() else np.flatnonzero(valid)
         first_is_init = False
         if not st.initialized and idx.size:
             a_norm = pi.norm3_v(a_clean[idx])
