@@ -12,7 +12,6 @@ with the truth (simulations, or a reference INS logged on that topic).
 
 from __future__ import annotations
 
-import concurrent.futures
 import os
 import shutil
 import tempfile
@@ -42,7 +41,7 @@ BLOCK_SAMPLES = 2000
 """Samples per pipeline block (performance only; the pipeline's numbers do not depend on the split)."""
 
 READ_WINDOW_NS = 60_000_000_000
-"""Log time read at once, ns: the next minute is read in a background thread while one is processed."""
+"""Log time read at once, ns (memory holds one window of the input, not the whole drive)."""
 
 ProgressCallback = Callable[[float], None]
 
@@ -155,7 +154,7 @@ def replay(
     wall0 = time.perf_counter()
     try:
         settings = RecordingSettings(directory=str(tmp_dir), max_file_size_mb=0.0, max_duration_s=0.0, fsync="close")
-        with Recorder(tmp_dir, vehicle=config.name, config=config.to_dict(), settings=settings, background=True) as rec:
+        with Recorder(tmp_dir, vehicle=config.name, config=config.to_dict(), settings=settings) as rec:
             pipeline = Pipeline(config, calibration, recorder=rec, recalibration=recalibration, persist=False)
             if kind == "mcap":
                 _replay_mcap(files, pipeline, rec, result, progress, block_samples)
@@ -212,55 +211,51 @@ def _replay_mcap(
     true_h: list[np.ndarray] = []
     t_first = t_last = prev_ns = None
     span = max(1, windows[-1][1] - windows[0][0]) if windows else 1
-    # The next window is read (decompressed, CRC-checked, cut into columns) while this one is processed.
-    with concurrent.futures.ThreadPoolExecutor(max_workers=1, thread_name_prefix="headingkit-reader") as pool:
-        future = pool.submit(read, windows[0]) if windows else None
-        for w in range(len(windows)):
-            tables = future.result() if future is not None else {}
-            future = pool.submit(read, windows[w + 1]) if w + 1 < len(windows) else None  # only one window ahead
-            imu = tables["/imu/raw"]
-            t_ns = imu.t_ns
-            keep = np.ones(t_ns.shape[0], dtype=bool)
-            keep[1:] = np.diff(t_ns) > 0  # overlapping files repeat samples: one sample per time
-            if prev_ns is not None and t_ns.size:
-                keep &= t_ns > prev_ns
-            t_ns = t_ns[keep]
-            gyr, acc, mag, speed = (np.asarray(imu[k][keep], dtype=float) for k in ("gyr", "acc", "mag", "speed_mps"))
-            copied = [tables[topic] for topic in COPIED_TOPICS if len(tables[topic])]
-            t0 = timer.add("read", t0)
-            n = t_ns.shape[0]
-            cursors = [0] * len(copied)
-            t = t_ns / 1e9
-            h = np.empty(n)
-            for a in range(0, n, block_samples):
-                b = min(n, a + block_samples)
-                sp = speed[a:b]
-                output = pipeline.process(t[a:b], gyr[a:b], acc[a:b], mag[a:b], None if np.isnan(sp).all() else sp)
-                h[a:b] = output.heading.heading_deg
-                t0 = timer.add("pipeline+record", t0)
-                # the raw topics of the same time span, so the new file's chunks hold the same seconds as the old's
-                end = int(t_ns[b - 1]) if b < n else None
-                for k, table in enumerate(copied):
-                    stop = len(table) if end is None else int(np.searchsorted(table.t_ns, end, side="right"))
-                    if stop > cursors[k]:
-                        rec.write_rows(table.topic, table.t_ns[cursors[k] : stop], table.raw()[cursors[k] : stop])
-                        result.copied += stop - cursors[k]
-                        cursors[k] = stop
-                t0 = timer.add("copy", t0)
-                result.samples += b - a
-                if progress is not None:
-                    progress(min(1.0, (int(t_ns[b - 1]) - windows[0][0]) / span))
-            for k, table in enumerate(copied):  # raw messages after the window's last sample
-                if cursors[k] < len(table):
-                    rec.write_rows(table.topic, table.t_ns[cursors[k] :], table.raw()[cursors[k] :])
-                    result.copied += len(table) - cursors[k]
-            if n:
-                t_first = int(t_ns[0]) if t_first is None else t_first
-                t_last = prev_ns = int(t_ns[-1])
-                new_h.append(h)
-                old_h.append(_at_times(tables["/heading"], "heading_deg", t_ns))
-                true_h.append(_at_times(tables["/truth/pose"], "heading_deg", t_ns))
+    for window in windows:
+        tables = read(window)
+        imu = tables["/imu/raw"]
+        t_ns = imu.t_ns
+        keep = np.ones(t_ns.shape[0], dtype=bool)
+        keep[1:] = np.diff(t_ns) > 0  # overlapping files repeat samples: one sample per time
+        if prev_ns is not None and t_ns.size:
+            keep &= t_ns > prev_ns
+        t_ns = t_ns[keep]
+        gyr, acc, mag, speed = (np.asarray(imu[k][keep], dtype=float) for k in ("gyr", "acc", "mag", "speed_mps"))
+        copied = [tables[topic] for topic in COPIED_TOPICS if len(tables[topic])]
+        t0 = timer.add("read", t0)
+        n = t_ns.shape[0]
+        cursors = [0] * len(copied)
+        t = t_ns / 1e9
+        h = np.empty(n)
+        for a in range(0, n, block_samples):
+            b = min(n, a + block_samples)
+            sp = speed[a:b]
+            output = pipeline.process(t[a:b], gyr[a:b], acc[a:b], mag[a:b], None if np.isnan(sp).all() else sp)
+            h[a:b] = output.heading.heading_deg
+            t0 = timer.add("pipeline+record", t0)
+            # the raw topics of the same time span, so the new file's chunks hold the same seconds as the old's
+            end = int(t_ns[b - 1]) if b < n else None
+            for k, table in enumerate(copied):
+                stop = len(table) if end is None else int(np.searchsorted(table.t_ns, end, side="right"))
+                if stop > cursors[k]:
+                    rec.write_rows(table.topic, table.t_ns[cursors[k] : stop], table.raw()[cursors[k] : stop])
+                    result.copied += stop - cursors[k]
+                    cursors[k] = stop
             t0 = timer.add("copy", t0)
+            result.samples += b - a
+            if progress is not None:
+                progress(min(1.0, (int(t_ns[b - 1]) - windows[0][0]) / span))
+        for k, table in enumerate(copied):  # raw messages after the window's last sample
+            if cursors[k] < len(table):
+                rec.write_rows(table.topic, table.t_ns[cursors[k] :], table.raw()[cursors[k] :])
+                result.copied += len(table) - cursors[k]
+        if n:
+            t_first = int(t_ns[0]) if t_first is None else t_first
+            t_last = prev_ns = int(t_ns[-1])
+            new_h.append(h)
+            old_h.append(_at_times(tables["/heading"], "heading_deg", t_ns))
+            true_h.append(_at_times(tables["/truth/pose"], "heading_deg", t_ns))
+        t0 = timer.add("copy", t0)
     result.notes.extend(notes)
     result.time_s = timer.totals
     if t_first is None or t_last is None:

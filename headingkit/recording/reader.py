@@ -72,11 +72,31 @@ def expand_paths(paths: str | os.PathLike[str] | Iterable[str | os.PathLike[str]
 
 
 def open_recording(path: str | os.PathLike[str], *, on_salvage: SalvageCallback | None = None) -> McapContents:
-    """Index one file; when it had to be salvaged (no usable summary) ``on_salvage`` gets the report."""
-    contents = scan(path)
+    """Index one file; when it had to be salvaged (no usable summary) ``on_salvage`` gets the report.
+
+    The index of an unchanged file (same size and modification time) is reused: reading a long drive window by
+    window would otherwise parse its summary — thousands of chunk indexes — again for every window.
+    """
+    p = Path(path)
+    try:
+        st = p.stat()
+        key: tuple[str, int, int] | None = (str(p.resolve()), st.st_size, st.st_mtime_ns)
+    except OSError:
+        key = None  # scan() names the problem
+    contents = _SCANNED.get(key) if key is not None else None
+    if contents is None:
+        contents = scan(p)
+        if key is not None:
+            _SCANNED[key] = contents
+            while len(_SCANNED) > _SCANNED_MAX:
+                _SCANNED.pop(next(iter(_SCANNED)))
     if contents.report is not None and on_salvage is not None:
         on_salvage(contents.report)
     return contents
+
+
+_SCANNED: dict[tuple[str, int, int], McapContents] = {}
+_SCANNED_MAX = 32
 
 
 def salvage(path: str | os.PathLike[str]) -> McapContents:

@@ -30,12 +30,11 @@ import contextlib
 import dataclasses
 import json
 import os
-import queue
 import re
 import signal
 import threading
 import time
-from collections.abc import Callable, Iterable, Mapping, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from datetime import UTC, datetime
 from pathlib import Path
 from types import FrameType, TracebackType
@@ -67,7 +66,6 @@ CALIBRATION_ATTACHMENT = "calibration.toml"
 _VEHICLE_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]{0,63}$")
 _COMPRESSION = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none": CompressionType.NONE}
 _fdatasync = getattr(os, "fdatasync", os.fsync)
-_BACKGROUND_QUEUE = 256  # blocks waiting for the writer thread (back-pressure beyond that)
 
 
 def _version() -> str:
@@ -150,11 +148,6 @@ class Recorder:
             ``headingkit.vehicle`` in every file.
         settings: :class:`RecordingSettings`.
         handle_signals: turn SIGINT/SIGTERM into a clean finish (only when entered in the main thread).
-        background: hand the writing (message records, chunk compression, file writes) to a writer thread, so that
-            a batch job (``headingkit replay``) computes while the previous blocks are compressed — zstd and the
-            CRC release the GIL. Messages are encoded in the caller's thread and written in call order; an error
-            of the writer is raised by the next call (or ``close``). Live recording stays in the caller's thread,
-            where crash safety is simplest to reason about.
 
     Use::
 
@@ -173,7 +166,6 @@ class Recorder:
         config: Any = None,
         settings: RecordingSettings | None = None,
         handle_signals: bool = True,
-        background: bool = False,
     ) -> None:
         self.settings = settings if settings is not None else RecordingSettings()
         if not isinstance(vehicle, str) or not _VEHICLE_RE.match(vehicle):
@@ -195,7 +187,6 @@ class Recorder:
         self._closed = False
         self._paths: list[Path] = []
         self._calibration: tuple[bytes, int] | None = None
-        self._calibration_seen: bytes | None = None
         self._syncer: _Syncer | None = None
         self._interval_ns = self.settings.flush_interval_ns
         self._interval_s = self.settings.chunk_flush_interval_s
@@ -208,10 +199,6 @@ class Recorder:
         self._old_handlers: dict[int, Any] = {}
         self.messages_written = 0
         self.bytes_written = 0
-        self._background = background
-        self._jobs: queue.Queue[tuple[Callable[..., None], tuple[Any, ...]] | None] | None = None
-        self._writer: threading.Thread | None = None
-        self._writer_error: BaseException | None = None
 
     # ---------------------------------------------------------------------------------------------- lifecycle
     def __enter__(self) -> Recorder:
@@ -238,54 +225,11 @@ class Recorder:
                 self._syncer.stop()
                 self._syncer = None
             raise
-        if self._background:
-            self._jobs = queue.Queue(maxsize=_BACKGROUND_QUEUE)
-            self._writer = threading.Thread(target=self._write_jobs, name="headingkit-writer", daemon=True)
-            self._writer.start()
-
-    def _write_jobs(self) -> None:
-        jobs = self._jobs
-        if jobs is None:  # pragma: no cover - started by open()
-            return
-        while True:
-            job = jobs.get()
-            if job is None:
-                return
-            if self._writer_error is None:
-                fn, args = job
-                try:
-                    fn(*args)
-                except BaseException as err:  # kept for the caller; later jobs are skipped, the file is finished
-                    self._writer_error = err
-
-    def _submit(self, fn: Callable[..., None], *args: Any) -> None:
-        """Run a write now, or queue it for the writer thread (background mode)."""
-        jobs = self._jobs
-        if jobs is None:
-            fn(*args)
-            return
-        self._raise_writer_error()
-        jobs.put((fn, args))
-
-    def _raise_writer_error(self) -> None:
-        err = self._writer_error
-        if err is not None:
-            if isinstance(err, RecordingError):
-                raise RecordingError(str(err)) from err
-            raise RecordingError(f"recording failed in the writer thread: {type(err).__name__}: {err}") from err
-
-    def _stop_writer(self) -> None:
-        if self._writer is not None and self._jobs is not None:
-            self._jobs.put(None)
-            self._writer.join()
-            self._writer = None
-            self._jobs = None
 
     def close(self, *, _raise_pending: bool = True) -> None:
         """Finish the current file (summary, footer), sync it and close it. Idempotent."""
         self._closing = True
         try:
-            self._stop_writer()  # every queued write is in the file before it is finished
             with self._lock:
                 if self._file is not None:
                     f, self._file = self._file, None
@@ -300,8 +244,6 @@ class Recorder:
         if _raise_pending and self._pending_signal is not None:
             signum, self._pending_signal = self._pending_signal, None
             _raise_for_signal(signum)
-        if _raise_pending:
-            self._raise_writer_error()
 
     @property
     def path(self) -> Path | None:
@@ -324,7 +266,7 @@ class Recorder:
             t_ns = _as_ns(t_ns)
         if t_ns < 0:
             raise RecordingError(f"t_ns={t_ns} on {topic}: MCAP log times must be ≥ 0")
-        self._submit(self._append, ((topic, _encode(topic, t_ns, message)),), t_ns)
+        self._append(((topic, _encode(topic, t_ns, message)),), t_ns)
 
     def write_many(
         self, t_ns: int, messages: Mapping[str, Mapping[str, Any]] | Iterable[tuple[str, Mapping[str, Any]]]
@@ -341,7 +283,7 @@ class Recorder:
         items = messages.items() if isinstance(messages, Mapping) else messages
         encoded = [(topic, _encode(topic, t_ns, message)) for topic, message in items]
         if encoded:
-            self._submit(self._append, encoded, t_ns)
+            self._append(encoded, t_ns)
 
     def write_block(self, topic: str, t_ns: ArrayLike, columns: Mapping[str, ArrayLike]) -> None:
         """Record one message per entry of ``t_ns`` (int ns, (N,)) on a binary topic, from field columns.
@@ -357,7 +299,7 @@ class Recorder:
         times = _as_ns_array(t_ns, topic)
         if times.size:
             rows = layout.encode(times, columns).view(np.uint8).reshape(times.size, -1)
-            self._submit(self._append_block, topic, times, rows)
+            self._append_block(topic, times, rows)
 
     def write_rows(self, topic: str, t_ns: ArrayLike, rows: np.ndarray) -> None:
         """Record already-encoded binary messages ((N, size) uint8, e.g. rows read from another recording)."""
@@ -370,7 +312,7 @@ class Recorder:
         if times.size and data.shape[1] != layout.size:
             raise RecordingError(f"{topic}: rows of {data.shape[1]} bytes, the layout has {layout.size}")
         if times.size:
-            self._submit(self._append_block, topic, times, np.array(data, copy=self._background))
+            self._append_block(topic, times, data)
 
     def _append_block(self, topic: str, times: np.ndarray, rows: np.ndarray) -> None:
         """Add a block of one binary topic under the lock (see :meth:`_append`)."""
@@ -480,23 +422,16 @@ class Recorder:
         """
         data = _calibration_toml(calibration)
         t_ns = _as_ns(t_ns)
-        if self._calibration_seen == data:  # the caller's view: the writer thread may not have attached it yet
-            return False
-        self._calibration_seen = data
-        self._submit(self._set_calibration, data, t_ns)
-        return True
-
-    def _set_calibration(self, data: bytes, t_ns: int) -> None:
         with self._lock:
+            if self._calibration is not None and self._calibration[0] == data:
+                return False
             self._calibration = (data, t_ns)
             if self._file is not None:
                 self._add_calibration(self._file)
+        return True
 
     def flush(self) -> None:
         """Close and flush the open chunk now (e.g. before a risky operation or when data pauses)."""
-        self._submit(self._flush_now)
-
-    def _flush_now(self) -> None:
         with self._lock:
             if self._file is not None:
                 self._flush_chunk(self._file, None)
