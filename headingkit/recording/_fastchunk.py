@@ -57,6 +57,19 @@ class _MessageIndex:
         stream.finish_record()
 
 
+def _extend_spans(stats: Any, builder: Any, t_min: int, t_max: int) -> None:
+    """Widen the file statistics' and the open chunk's log-time span to [t_min, t_max] (before counting them)."""
+    if stats.message_count == 0 or t_min < stats.message_start_time:
+        stats.message_start_time = t_min
+    if t_max > stats.message_end_time:
+        stats.message_end_time = t_max
+    if builder.num_messages == 0:
+        builder.message_start_time, builder.message_end_time = t_min, t_max
+    else:
+        builder.message_start_time = min(builder.message_start_time, t_min)
+        builder.message_end_time = max(builder.message_end_time, t_max)
+
+
 @functools.cache
 def _record_template(channel_id: int, size: int) -> tuple[np.dtype[Any], np.ndarray]:
     """The packed dtype of a Message record with a ``size``-byte payload, and a record with its constant head."""
@@ -96,22 +109,9 @@ class FastWriter(Writer):
             super().add_message(channel_id, log_time, data, publish_time, sequence)
             return
         stats, builder, chunk_size, finalize = fast
-        if stats.message_count == 0:
-            stats.message_start_time = log_time
-        elif log_time < stats.message_start_time:
-            stats.message_start_time = log_time
-        if log_time > stats.message_end_time:
-            stats.message_end_time = log_time
+        _extend_spans(stats, builder, log_time, log_time)
         stats.channel_message_counts[channel_id] += 1
         stats.message_count += 1
-        if builder.num_messages == 0:
-            builder.message_start_time = log_time
-            builder.message_end_time = log_time
-        else:
-            if log_time < builder.message_start_time:
-                builder.message_start_time = log_time
-            if log_time > builder.message_end_time:
-                builder.message_end_time = log_time
         index = builder.message_indices.get(channel_id)
         if index is None:
             index = builder.message_indices[channel_id] = _MessageIndex(channel_id)
@@ -138,21 +138,8 @@ class FastWriter(Writer):
                 super().add_message(channel_id, log_time, data, log_time, sequence)
             return
         stats, builder, chunk_size, finalize = fast
-        if stats.message_count == 0:
-            stats.message_start_time = log_time
-        elif log_time < stats.message_start_time:
-            stats.message_start_time = log_time
-        if log_time > stats.message_end_time:
-            stats.message_end_time = log_time
+        _extend_spans(stats, builder, log_time, log_time)
         stats.message_count += len(items)
-        if builder.num_messages == 0:
-            builder.message_start_time = log_time
-            builder.message_end_time = log_time
-        else:
-            if log_time < builder.message_start_time:
-                builder.message_start_time = log_time
-            if log_time > builder.message_end_time:
-                builder.message_end_time = log_time
         builder.num_messages += len(items)
         counts = stats.channel_message_counts
         indices = builder.message_indices
@@ -197,18 +184,9 @@ class FastWriter(Writer):
         out["lt"] = log_times
         out["pt"] = log_times
         out["data"] = rows
-        t_min, t_max = int(log_times.min()), int(log_times.max())
-        if stats.message_count == 0 or t_min < stats.message_start_time:
-            stats.message_start_time = t_min
-        if t_max > stats.message_end_time:
-            stats.message_end_time = t_max
+        _extend_spans(stats, builder, int(log_times.min()), int(log_times.max()))
         stats.message_count += n
         stats.channel_message_counts[channel_id] += n
-        if builder.num_messages == 0:
-            builder.message_start_time, builder.message_end_time = t_min, t_max
-        else:
-            builder.message_start_time = min(builder.message_start_time, t_min)
-            builder.message_end_time = max(builder.message_end_time, t_max)
         builder.num_messages += n
         index = builder.message_indices.get(channel_id)
         if index is None:

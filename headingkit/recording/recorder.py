@@ -34,7 +34,7 @@ import re
 import signal
 import threading
 import time
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Iterable, Iterator, Mapping, Sequence
 from datetime import UTC, datetime
 from pathlib import Path
 from types import FrameType, TracebackType
@@ -315,9 +315,25 @@ class Recorder:
             self._append_block(topic, times, data)
 
     def _append_block(self, topic: str, times: np.ndarray, rows: np.ndarray) -> None:
-        """Add a block of one binary topic under the lock (see :meth:`_append`)."""
+        """Add a block of one binary topic (see :meth:`_writing`)."""
+        with self._writing() as f:
+            f = self._before_write(f, int(times[0]))
+            channel_id = f.channels.get(topic) or self._register(f, topic)
+            first = f.sequences[channel_id] + 1
+            f.sequences[channel_id] += times.size
+            try:
+                f.writer.add_block(channel_id, times, rows, first)
+            except OSError as err:
+                raise RecordingError(f"cannot write {f.path}: {err}") from err
+            self.messages_written += times.size
+            self.bytes_written += rows.size
+            self._after_write(f, int(times.min()), int(times[-1]))
+
+    @contextlib.contextmanager
+    def _writing(self) -> Iterator[_OpenFile]:
+        """The open file, under the lock. A signal arriving meanwhile is deferred until the write is complete and
+        the file consistent, then raised in the main thread."""
         in_main = threading.get_ident() == self._main_ident
-        t_last = int(times[-1])
         with self._lock:
             if in_main:
                 self._main_busy = True
@@ -325,17 +341,7 @@ class Recorder:
                 f = self._file
                 if f is None:
                     raise RecordingError("recorder is not open (use it as a context manager)")
-                f = self._before_write(f, int(times[0]))
-                channel_id = f.channels.get(topic) or self._register(f, topic)
-                first = f.sequences[channel_id] + 1
-                f.sequences[channel_id] += times.size
-                try:
-                    f.writer.add_block(channel_id, times, rows, first)
-                except OSError as err:
-                    raise RecordingError(f"cannot write {f.path}: {err}") from err
-                self.messages_written += times.size
-                self.bytes_written += rows.size
-                self._after_write(f, int(times.min()), t_last)
+                yield f
             finally:
                 if in_main:
                     self._main_busy = False
@@ -367,46 +373,33 @@ class Recorder:
             self._flush_chunk(f, t_ns)
 
     def _append(self, encoded: Sequence[tuple[str, bytes]], t_ns: int) -> None:
-        """Add already-encoded messages under the lock; signals are deferred until the file is consistent."""
-        in_main = threading.get_ident() == self._main_ident
-        with self._lock:
-            if in_main:
-                self._main_busy = True
+        """Add already-encoded messages of one log time (see :meth:`_writing`)."""
+        with self._writing() as f:
+            f = self._before_write(f, t_ns)
+            channels, sequences = f.channels, f.sequences
             try:
-                f = self._file
-                if f is None:
-                    raise RecordingError("recorder is not open (use it as a context manager)")
-                f = self._before_write(f, t_ns)
-                channels, sequences = f.channels, f.sequences
-                try:
-                    if len(encoded) == 1:
-                        topic, data = encoded[0]
-                        channel_id = channels.get(topic) or self._register(f, topic)
+                if len(encoded) == 1:
+                    topic, data = encoded[0]
+                    channel_id = channels.get(topic) or self._register(f, topic)
+                    seq = sequences[channel_id] = sequences[channel_id] + 1
+                    f.writer.add_message(channel_id, t_ns, data, t_ns, seq)
+                    count, size = 1, len(data)
+                else:
+                    # resolve every channel first: an unknown topic raises before anything is written
+                    ids = [channels.get(topic) or self._register(f, topic) for topic, _ in encoded]
+                    batch = []
+                    size = 0
+                    for channel_id, (_, data) in zip(ids, encoded, strict=True):
                         seq = sequences[channel_id] = sequences[channel_id] + 1
-                        f.writer.add_message(channel_id, t_ns, data, t_ns, seq)
-                        count, size = 1, len(data)
-                    else:
-                        # resolve every channel first: an unknown topic raises before anything is written
-                        ids = [channels.get(topic) or self._register(f, topic) for topic, _ in encoded]
-                        batch = []
-                        size = 0
-                        for channel_id, (_, data) in zip(ids, encoded, strict=True):
-                            seq = sequences[channel_id] = sequences[channel_id] + 1
-                            batch.append((channel_id, seq, data))
-                            size += len(data)
-                        f.writer.add_batch(t_ns, batch)
-                        count = len(batch)
-                except OSError as err:
-                    raise RecordingError(f"cannot write {f.path}: {err}") from err
-                self.messages_written += count
-                self.bytes_written += size
-                self._after_write(f, t_ns, t_ns)
-            finally:
-                if in_main:
-                    self._main_busy = False
-        if self._pending_signal is not None and in_main and not self._closing:
-            signum, self._pending_signal = self._pending_signal, None
-            _raise_for_signal(signum)
+                        batch.append((channel_id, seq, data))
+                        size += len(data)
+                    f.writer.add_batch(t_ns, batch)
+                    count = len(batch)
+            except OSError as err:
+                raise RecordingError(f"cannot write {f.path}: {err}") from err
+            self.messages_written += count
+            self.bytes_written += size
+            self._after_write(f, t_ns, t_ns)
 
     def log(self, level: int | str, text: str, t_ns: int, *, name: str = "headingkit") -> None:
         """Record a foxglove.Log message on ``/log`` (level: name, foxglove 0..5 or Python logging level)."""
