@@ -21,7 +21,8 @@ from pathlib import Path
 
 from headingkit.errors import ConfigError
 
-DEFAULT_DBC_PATH = Path(__file__).resolve().parents[2] / "configs" / "dbc" / "headingkit_imu.dbc"
+DEFAULT_DBC_PATH = Path(__file__).resolve().parents[1] / "configs" / "dbc" / "headingkit_imu.dbc"
+"""The shipped DBC (``configs/dbc/``, installed with the package as ``headingkit/configs``)."""
 """The shipped 9-axis IMU DBC."""
 
 UNIT_FACTORS: dict[str, float] = {

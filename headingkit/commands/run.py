@@ -33,11 +33,11 @@ DEFAULT_SIM_VEHICLE = Path("configs/simulated.toml")
 
 
 def default_sim_vehicle() -> Path:
-    """``configs/simulated.toml`` of the working directory, else the one shipped in the source tree (so that
-    ``headingkit run --simulate`` works from any directory with the editable install the README uses)."""
+    """``configs/simulated.toml`` of the working directory, else the one installed with the package
+    (``headingkit/configs``), so that ``headingkit run --simulate`` works from any directory."""
     if DEFAULT_SIM_VEHICLE.is_file():
         return DEFAULT_SIM_VEHICLE
-    shipped = Path(__file__).resolve().parents[2] / DEFAULT_SIM_VEHICLE
+    shipped = Path(__file__).resolve().parents[1] / DEFAULT_SIM_VEHICLE
     return shipped if shipped.is_file() else DEFAULT_SIM_VEHICLE
 
 SIMULATED_VEHICLE_ERRORS_SEED = 0

@@ -247,3 +247,15 @@ def test_simulate_works_from_any_directory(cli, tmp_path) -> None:  # type: igno
     result = cli("run", "--simulate", "--duration", "2", "--quiet", cwd=tmp_path)
     assert result.returncode == 0, result.stderr
     assert len(list((tmp_path / "logs" / "simulated").glob("*.mcap"))) == 1
+
+
+def test_the_shipped_configs_and_dbc_are_package_data() -> None:
+    """`headingkit/configs` (a link to configs/) holds what the defaults point at, so a wheel carries them too."""
+    from importlib import resources
+
+    from headingkit.canbus.settings import DEFAULT_DBC_PATH
+
+    package = resources.files("headingkit")
+    for name in ("configs/simulated.toml", "configs/simulated.cal.toml", "configs/dbc/headingkit_imu.dbc"):
+        assert package.joinpath(name).is_file(), name
+    assert DEFAULT_DBC_PATH.is_file() and "headingkit" in DEFAULT_DBC_PATH.parent.parent.parent.name
