@@ -200,9 +200,14 @@ class Layout:
             rows["timestamp.sec"] = sec
             rows["timestamp.nanosec"] = nsec
         fields = self.dtype.fields
+        n = t.shape[0]
         for name, values in columns.items():
             if name not in fields or name in self._consts or name == "_cdr":
                 raise RecordingError(f"{self.type_name} has no field {name!r}; fields: {', '.join(self.field_names)}")
+            shape = np.shape(values)
+            expected = (n, *fields[name][0].shape)
+            if shape and shape != expected:  # a scalar fills the column; anything else must match exactly
+                raise RecordingError(f"{self.type_name}.{name}: shape {shape}, expected {expected}")
             try:
                 rows[name] = values
             except (ValueError, TypeError) as err:

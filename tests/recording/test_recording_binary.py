@@ -176,6 +176,8 @@ def test_bad_blocks_are_refused_with_the_field_named(tmp_path: Path) -> None:
             rec.write_block("/heading", t, {"heading": np.zeros(3)})
         with pytest.raises(RecordingError, match="acc"):
             rec.write_block("/imu/raw", t, {"acc": np.zeros((3, 2))})
+        with pytest.raises(RecordingError, match=r"shape \(3,\), expected \(3, 3\)"):
+            rec.write_block("/imu/raw", t, {"gyr": np.zeros(3)})  # would broadcast silently
         with pytest.raises(RecordingError, match="JSON topic"):
             rec.write_block("/log", t, {})
         with pytest.raises(RecordingError, match="≥ 0"):
