@@ -40,6 +40,7 @@ def default_sim_vehicle() -> Path:
     shipped = Path(__file__).resolve().parents[1] / DEFAULT_SIM_VEHICLE
     return shipped if shipped.is_file() else DEFAULT_SIM_VEHICLE
 
+
 SIMULATED_VEHICLE_ERRORS_SEED = 0
 """Sensor-error seed of the built-in simulated vehicle (its shipped calibration was fitted for these errors)."""
 

@@ -184,9 +184,9 @@ def _read_mcap(files: list[Path]) -> DriveData:
     keep[1:] = np.diff(tn) > 0  # overlapping files: one sample per time
     tn = tn[keep]
     head = tables["/heading"]
-    attitude, at_rest = _attitude(tn, head, "/heading", head["flags.at_rest"].astype(float))
+    attitude, at_rest = _attitude(tn, head, "/heading", "flags.at_rest")
     truth = tables["/truth/pose"]
-    ref, speed = _attitude(tn, truth, "/truth/pose", truth["speed_mps"])
+    ref, speed = _attitude(tn, truth, "/truth/pose", "speed_mps")
     wheel = np.asarray(imu["speed_mps"][keep], dtype=float)
     return DriveData(
         t=tn / 1e9,
@@ -212,23 +212,19 @@ def _speed(wheel: np.ndarray, truth: np.ndarray | None) -> np.ndarray | None:
     return None
 
 
-def _attitude(
-    tn: np.ndarray, table: Table, source: str, extra_column: np.ndarray
-) -> tuple[Attitude | None, np.ndarray | None]:
-    """Attitude of ``table`` at the sample times (NaN where it has no message at that time), plus ``extra_column``
-    at the same times (``at_rest`` for ``/heading``, speed for ``/truth/pose``)."""
+def _attitude(tn: np.ndarray, table: Table, source: str, extra: str) -> tuple[Attitude | None, np.ndarray | None]:
+    """Attitude of ``table`` at the sample times (NaN where it has no message at that time), plus field ``extra``
+    at the same times (``flags.at_rest`` for ``/heading``, ``speed_mps`` for ``/truth/pose``)."""
     if len(table) == 0:
         return None, None
-    idx = np.clip(np.searchsorted(table.t_ns, tn), 0, len(table) - 1)
-    hit = table.t_ns[idx] == tn
-    out = np.full((tn.size, 5), np.nan)
-    columns = [table[k] for k in ("roll_deg", "pitch_deg", "heading_deg", "true_heading_deg")]
-    out[hit] = np.column_stack([*columns, extra_column])[idx[hit]]
-    att = Attitude(out[:, 0], out[:, 1], out[:, 2], out[:, 3], source)
-    extra = out[:, 4]
+    roll, pitch, heading, true_heading = (
+        table.at(k, tn) for k in ("roll_deg", "pitch_deg", "heading_deg", "true_heading_deg")
+    )
+    att = Attitude(roll, pitch, heading, true_heading, source)
+    values = table.at(extra, tn)
     if source == "/heading":
-        return att, np.where(np.isfinite(extra), extra, 0.0).astype(bool)
-    return att, extra
+        return att, np.where(np.isfinite(values), values, 0.0).astype(bool)
+    return att, values
 
 
 # ------------------------------------------------------------------------------------------------ CAN

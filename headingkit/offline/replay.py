@@ -253,8 +253,8 @@ def _replay_mcap(
             t_first = int(t_ns[0]) if t_first is None else t_first
             t_last = prev_ns = int(t_ns[-1])
             new_h.append(h)
-            old_h.append(_at_times(tables["/heading"], "heading_deg", t_ns))
-            true_h.append(_at_times(tables["/truth/pose"], "heading_deg", t_ns))
+            old_h.append(tables["/heading"].at("heading_deg", t_ns))
+            true_h.append(tables["/truth/pose"].at("heading_deg", t_ns))
         t0 = timer.add("copy", t0)
     result.notes.extend(notes)
     result.time_s = timer.totals
@@ -283,17 +283,6 @@ def _windows(files: list[Path], width_ns: int) -> list[tuple[int, int]]:
         return []
     lo, end = min(starts), max(ends) + 1
     return [(a, min(a + width_ns, end)) for a in range(lo, end, width_ns)]
-
-
-def _at_times(table: Table, name: str, t_ns: np.ndarray) -> np.ndarray:
-    """``table[name]`` at exactly the log times ``t_ns`` (NaN where the table has no message at that time)."""
-    out = np.full(t_ns.shape[0], np.nan)
-    if len(table) == 0:
-        return out
-    i = np.clip(np.searchsorted(table.t_ns, t_ns), 0, len(table) - 1)
-    hit = table.t_ns[i] == t_ns
-    out[hit] = table[name][i[hit]]
-    return out
 
 
 def _replay_can(

@@ -71,12 +71,7 @@ def load_timeline(paths: list[Path]) -> Timeline:
     t_ns = head.t_ns
     t0 = int(t_ns[0])
     truth = tables["/truth/pose"]
-    truth_arr = None
-    if len(truth):
-        truth_arr = np.full(t_ns.shape[0], np.nan)
-        i = np.clip(np.searchsorted(truth.t_ns, t_ns), 0, len(truth) - 1)
-        hit = truth.t_ns[i] == t_ns
-        truth_arr[hit] = truth["true_heading_deg"][i[hit]]
+    truth_arr = truth.at("true_heading_deg", t_ns) if len(truth) else None
 
     def col(key: str) -> np.ndarray:
         return np.asarray(head[key], dtype=float)

@@ -258,6 +258,16 @@ class Table:
         """(N, size) uint8: the message bytes."""
         return self.rows.view(np.uint8).reshape(len(self), -1)
 
+    def at(self, name: str, t_ns: np.ndarray) -> np.ndarray:
+        """Field ``name`` (as float) at exactly the log times ``t_ns``; NaN where the table has no message then."""
+        out = np.full(t_ns.shape[0], np.nan)
+        if len(self) == 0:
+            return out
+        i = np.clip(np.searchsorted(self.t_ns, t_ns), 0, len(self) - 1)
+        hit = self.t_ns[i] == t_ns
+        out[hit] = self.rows[name][i[hit]]
+        return out
+
 
 def read_tables(
     paths: str | os.PathLike[str] | Iterable[str | os.PathLike[str]],
