@@ -52,6 +52,14 @@ def register(app: typer.Typer) -> None:
         recalibrate: Annotated[
             bool | None, typer.Option(help="Online recalibration on/off (default: as configured).")
         ] = None,
+        parallel: Annotated[
+            bool | None,
+            typer.Option(
+                "--parallel/--serial",
+                help="Read and write the files in a second process, beside the pipeline (default: when two cores "
+                "are usable). The output is the same either way.",
+            ),
+        ] = None,
         json_out: Annotated[bool, typer.Option("--json", help="Print the result as JSON.")] = False,
     ) -> None:
         """Re-run every derived topic of a recording through the pipeline; print heading change statistics."""
@@ -77,7 +85,7 @@ def register(app: typer.Typer) -> None:
         )
         with Progress(*columns, console=stderr, disable=json_out, transient=True) as bar:
             task = bar.add_task("replay", total=1.0)
-            res = replay(logs, config, cal, out, recalibration=recalibrate,
+            res = replay(logs, config, cal, out, recalibration=recalibrate, parallel=parallel,
                          progress=lambda f: bar.update(task, completed=f))  # fmt: skip
         if json_out:
             print_json(res.to_dict())

@@ -157,20 +157,11 @@ def load_drive(paths: Iterable[str | os.PathLike[str]], config: VehicleConfig) -
 
 
 # ------------------------------------------------------------------------------------------------ MCAP
-def salvage_note(report: object) -> str:
-    """One line about an unfinished file that had to be salvaged (a :class:`~headingkit.recording.SalvageReport`)."""
-    path = getattr(report, "path", "?")
-    kept, dropped = getattr(report, "chunks_kept", "?"), getattr(report, "chunks_dropped", "?")
-    problem = getattr(report, "problem", None)
-    why = f"; {problem}" if problem else ""
-    return f"{path}: unfinished recording salvaged ({kept} chunks kept, {dropped} dropped{why})"
-
-
 def _read_mcap(files: list[Path]) -> DriveData:
     salvaged: list[str] = []
     try:
         tables = read_tables(
-            files, ["/imu/raw", "/heading", "/truth/pose"], on_salvage=lambda rep: salvaged.append(salvage_note(rep))
+            files, ["/imu/raw", "/heading", "/truth/pose"], on_salvage=lambda rep: salvaged.append(rep.note())
         )
     except RecordingError as err:
         raise SourceError(f"cannot read {', '.join(map(str, files))}: {err}") from err

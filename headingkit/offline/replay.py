@@ -6,6 +6,10 @@ derived topic (``/mag/calibrated``, ``/heading``, ``/ekf/state``, ``/tf``, ``/ca
 output is written under a temporary name next to ``out`` and moved into place when complete; an existing file is
 never overwritten, and an input is never the output.
 
+An MCAP replay runs as two halves (:mod:`headingkit.offline.replay_files`): the pipeline here, the files
+(reading, copying, encoding, compressing, writing) in a worker process when a second core is available. The output
+is the same byte for byte either way.
+
 Heading statistics compare the new ``/heading`` with the logged one (old) and, when ``/truth/pose`` exists, both
 with the truth (simulations, or a reference INS logged on that topic).
 """
@@ -27,34 +31,41 @@ from headingkit.calibration import Calibration
 from headingkit.canbus import ImuDecoder, frames_to_columns, read_log
 from headingkit.config import VehicleConfig
 from headingkit.conventions import wrap_180
-from headingkit.errors import InputError, RecordingError, SourceError
-from headingkit.offline.data import _classify, salvage_note
+from headingkit.errors import InputError, RecordingError
+from headingkit.offline.data import _classify
+from headingkit.offline.replay_files import (
+    COPIED_TOPICS,
+    FileSide,
+    RecorderCalls,
+    StageTimer,
+    open_file_side,
+    progress_fraction,
+)
 from headingkit.pipeline import Pipeline
-from headingkit.recording import Recorder, RecordingSettings, Table, open_recording, read_tables
+from headingkit.recording import Recorder, RecordingSettings
 
 __all__ = ["COPIED_TOPICS", "ReplayResult", "heading_stats", "replay"]
 
-COPIED_TOPICS = ("/can/rx", "/truth/pose", "/truth/sensor")
-"""Raw topics copied unchanged (``/imu/raw`` is re-written by the pipeline from the same samples)."""
-
 BLOCK_SAMPLES = 2000
 """Samples per pipeline block (performance only; the pipeline's numbers do not depend on the split)."""
-
-READ_WINDOW_NS = 60_000_000_000
-"""Log time read at once, ns (memory holds one window of the input, not the whole drive)."""
 
 ProgressCallback = Callable[[float], None]
 
 
 @dataclass(slots=True)
 class ReplayResult:
-    """What a replay produced: the output file, counts, timings and heading statistics (deg)."""
+    """What a replay produced: the output file, counts, timings (s) and heading statistics (deg).
+
+    ``parallel`` tells whether the file half ran in a worker process; ``time_s`` has the pipeline's time, the time
+    it waited for the file half, and the file half's own times (``files: read`` / ``write`` / ``copy``).
+    """
 
     out: Path
     samples: int = 0
     copied: int = 0
     duration_s: float = 0.0
     wall_s: float = 0.0
+    parallel: bool = False
     time_s: dict[str, float] = field(default_factory=dict)
     stats: dict[str, dict[str, float]] = field(default_factory=dict)
     calibration_events: dict[str, int] = field(default_factory=dict)
@@ -74,6 +85,7 @@ class ReplayResult:
             "duration_s": self.duration_s,
             "wall_s": self.wall_s,
             "samples_per_s": self.samples_per_s,
+            "parallel": self.parallel,
             "time_s": self.time_s,
             "heading": self.stats,
             "calibration_events": self.calibration_events,
@@ -110,16 +122,6 @@ def _check_output(out: Path, inputs: list[Path]) -> None:
             raise InputError(f"--out {out} is one of the inputs; refusing to overwrite it")
 
 
-class _Timer:
-    def __init__(self) -> None:
-        self.totals: dict[str, float] = {}
-
-    def add(self, name: str, t0: float) -> float:
-        now = time.perf_counter()
-        self.totals[name] = self.totals.get(name, 0.0) + now - t0
-        return now
-
-
 def replay(
     paths: Iterable[str | os.PathLike[str]],
     config: VehicleConfig,
@@ -129,6 +131,7 @@ def replay(
     recalibration: bool | None = None,
     progress: ProgressCallback | None = None,
     block_samples: int = BLOCK_SAMPLES,
+    parallel: bool | None = None,
 ) -> ReplayResult:
     """Re-run ``paths`` (MCAP recordings of one drive, or CAN logs) through the pipeline into ``out``.
 
@@ -139,6 +142,8 @@ def replay(
         recalibration: online recalibration on/off (None: as configured).
         progress: called with the fraction of data time done, 0..1.
         block_samples: samples per pipeline block.
+        parallel: MCAP inputs: read and write the files in a worker process (None: when ≥ 2 cores are usable;
+            the output is the same either way). CAN logs are replayed in this process.
 
     Raises:
         InputError: bad output path or no IMU samples. SourceError: an unreadable input.
@@ -153,15 +158,11 @@ def replay(
     result = ReplayResult(out=out_path)
     wall0 = time.perf_counter()
     try:
-        settings = RecordingSettings(directory=str(tmp_dir), max_file_size_mb=0.0, max_duration_s=0.0, fsync="close")
-        with Recorder(tmp_dir, vehicle=config.name, config=config.to_dict(), settings=settings) as rec:
-            pipeline = Pipeline(config, calibration, recorder=rec, recalibration=recalibration, persist=False)
-            if kind == "mcap":
-                _replay_mcap(files, pipeline, rec, result, progress, block_samples)
-            else:
-                _replay_can(files, config, pipeline, rec, result, progress, block_samples)
-            result.calibration_events = dict(pipeline.counters.events)
-            written = list(rec.paths)
+        if kind == "mcap":
+            written = _run_mcap(files, config, calibration, tmp_dir, result, recalibration, parallel, progress,
+                                block_samples)  # fmt: skip
+        else:
+            written = _run_can(files, config, calibration, tmp_dir, result, recalibration, progress, block_samples)
         if result.samples == 0:
             raise InputError(f"no IMU samples in {', '.join(map(str, files))}")
         if len(written) != 1:
@@ -182,82 +183,75 @@ def replay(
     return result
 
 
-def _replay_mcap(
+def _run_mcap(
     files: list[Path],
+    config: VehicleConfig,
+    calibration: Calibration,
+    tmp_dir: Path,
+    result: ReplayResult,
+    recalibration: bool | None,
+    parallel: bool | None,
+    progress: ProgressCallback | None,
+    block_samples: int,
+) -> list[Path]:
+    side, result.parallel = open_file_side(files, tmp_dir, vehicle=config.name, config=config.to_dict(),
+                                           parallel=parallel)  # fmt: skip
+    try:
+        pipeline = Pipeline(config, calibration, recorder=RecorderCalls(), recalibration=recalibration, persist=False)
+        _replay_mcap(side, pipeline, result, progress, block_samples)
+        done = side.close()
+    except BaseException:
+        side.abort()
+        raise
+    result.calibration_events = dict(pipeline.counters.events)
+    result.copied = done.copied
+    result.notes.extend(done.notes)
+    result.time_s.update({f"files: {k}": v for k, v in done.time_s.items()})
+    return done.paths
+
+
+def _replay_mcap(
+    side: FileSide,
     pipeline: Pipeline,
-    rec: Recorder,
     result: ReplayResult,
     progress: ProgressCallback | None,
     block_samples: int,
 ) -> None:
-    timer = _Timer()
-    t0 = time.perf_counter()
-    notes: dict[str, None] = {}
-    windows = _windows(files, READ_WINDOW_NS)
-
-    def read(window: tuple[int, int]) -> dict[str, Table]:
-        try:
-            return read_tables(
-                files,
-                ["/imu/raw", "/heading", *COPIED_TOPICS],
-                *window,
-                on_salvage=lambda rep: notes.setdefault(salvage_note(rep)),
-            )
-        except RecordingError as err:
-            raise SourceError(f"cannot read {', '.join(map(str, files))}: {err}") from err
-
+    """The pipeline half: each window's samples through ``pipeline`` in blocks, their recording calls to ``side``."""
+    calls = pipeline.recorder
+    assert isinstance(calls, RecorderCalls)
+    timer = StageTimer()
     new_h: list[np.ndarray] = []
     old_h: list[np.ndarray] = []
     true_h: list[np.ndarray] = []
-    t_first = t_last = prev_ns = None
-    span = max(1, windows[-1][1] - windows[0][0]) if windows else 1
-    for window in windows:
-        tables = read(window)
-        imu = tables["/imu/raw"]
-        t_ns = imu.t_ns
-        keep = np.ones(t_ns.shape[0], dtype=bool)
-        keep[1:] = np.diff(t_ns) > 0  # overlapping files repeat samples: one sample per time
-        if prev_ns is not None and t_ns.size:
-            keep &= t_ns > prev_ns
-        t_ns = t_ns[keep]
-        gyr, acc, mag, speed = (np.asarray(imu[k][keep], dtype=float) for k in ("gyr", "acc", "mag", "speed_mps"))
-        copied = [tables[topic] for topic in COPIED_TOPICS if len(tables[topic])]
-        t0 = timer.add("read", t0)
-        n = t_ns.shape[0]
-        cursors = [0] * len(copied)
-        t = t_ns / 1e9
+    t_first = t_last = None
+    t0 = time.perf_counter()
+    for w in side.windows():
+        t0 = timer.add("waiting for the files", t0)
+        n = w.t_ns.shape[0]
+        t = w.t_ns / 1e9
         h = np.empty(n)
         for a in range(0, n, block_samples):
             b = min(n, a + block_samples)
-            sp = speed[a:b]
-            output = pipeline.process(t[a:b], gyr[a:b], acc[a:b], mag[a:b], None if np.isnan(sp).all() else sp)
-            h[a:b] = output.heading.heading_deg
-            t0 = timer.add("pipeline+record", t0)
-            # the raw topics of the same time span, so the new file's chunks hold the same seconds as the old's
-            end = int(t_ns[b - 1]) if b < n else None
-            for k, table in enumerate(copied):
-                stop = len(table) if end is None else int(np.searchsorted(table.t_ns, end, side="right"))
-                if stop > cursors[k]:
-                    rec.write_rows(table.topic, table.t_ns[cursors[k] : stop], table.raw()[cursors[k] : stop])
-                    result.copied += stop - cursors[k]
-                    cursors[k] = stop
-            t0 = timer.add("copy", t0)
+            sp = w.speed_mps[a:b]
+            out = pipeline.process(t[a:b], w.gyr[a:b], w.acc[a:b], w.mag[a:b], None if np.isnan(sp).all() else sp)
+            h[a:b] = out.heading.heading_deg
+            t0 = timer.add("pipeline", t0)
+            side.write(calls.take(), int(w.t_ns[b - 1]))
             result.samples += b - a
             if progress is not None:
-                progress(min(1.0, (int(t_ns[b - 1]) - windows[0][0]) / span))
-        for k, table in enumerate(copied):  # raw messages after the window's last sample
-            if cursors[k] < len(table):
-                rec.write_rows(table.topic, table.t_ns[cursors[k] :], table.raw()[cursors[k] :])
-                result.copied += len(table) - cursors[k]
+                progress(progress_fraction(w, b - 1))
+            t0 = timer.add("handing over", t0)
+        side.end_window()
         if n:
-            t_first = int(t_ns[0]) if t_first is None else t_first
-            t_last = prev_ns = int(t_ns[-1])
+            t_first = int(w.t_ns[0]) if t_first is None else t_first
+            t_last = int(w.t_ns[-1])
             new_h.append(h)
-            old_h.append(tables["/heading"].at("heading_deg", t_ns))
-            true_h.append(tables["/truth/pose"].at("heading_deg", t_ns))
-        t0 = timer.add("copy", t0)
-    result.notes.extend(notes)
-    result.time_s = timer.totals
+            old_h.append(w.old_heading_deg)
+            true_h.append(w.true_heading_deg)
+        t0 = timer.add("handing over", t0)
+    timer.add("waiting for the files", t0)
+    result.time_s.update(timer.totals)
     if t_first is None or t_last is None:
         return
     result.duration_s = float((t_last - t_first) / 1e9)
@@ -268,21 +262,22 @@ def _replay_mcap(
         result.stats["old_vs_truth"] = heading_stats(h_old - h_true)
 
 
-def _windows(files: list[Path], width_ns: int) -> list[tuple[int, int]]:
-    """Consecutive ``[lo, hi)`` log-time windows covering every message of ``files``."""
-    starts, ends = [], []
-    for p in files:
-        try:
-            c = open_recording(p)
-        except RecordingError as err:
-            raise SourceError(f"cannot read {p}: {err}") from err
-        if c.start_ns is not None and c.end_ns is not None:
-            starts.append(c.start_ns)
-            ends.append(c.end_ns)
-    if not starts:
-        return []
-    lo, end = min(starts), max(ends) + 1
-    return [(a, min(a + width_ns, end)) for a in range(lo, end, width_ns)]
+def _run_can(
+    files: list[Path],
+    config: VehicleConfig,
+    calibration: Calibration,
+    tmp_dir: Path,
+    result: ReplayResult,
+    recalibration: bool | None,
+    progress: ProgressCallback | None,
+    block_samples: int,
+) -> list[Path]:
+    settings = RecordingSettings(directory=str(tmp_dir), max_file_size_mb=0.0, max_duration_s=0.0, fsync="close")
+    with Recorder(tmp_dir, vehicle=config.name, config=config.to_dict(), settings=settings) as rec:
+        pipeline = Pipeline(config, calibration, recorder=rec, recalibration=recalibration, persist=False)
+        _replay_can(files, config, pipeline, rec, result, progress, block_samples)
+        result.calibration_events = dict(pipeline.counters.events)
+    return rec.paths
 
 
 def _replay_can(
@@ -296,7 +291,7 @@ def _replay_can(
 ) -> None:
     decoder = ImuDecoder(config.can)
     samples: list[Any] = []
-    timer = _Timer()
+    timer = StageTimer()
     t_all: list[float] = []
     frames: list[Any] = []
     for i, p in enumerate(files):

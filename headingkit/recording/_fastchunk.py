@@ -12,11 +12,14 @@ from __future__ import annotations
 
 import functools
 import struct
+import zlib
 from typing import Any
 
 import numpy as np
+import zstandard
 from mcap.opcode import Opcode
-from mcap.writer import Writer
+from mcap.records import Chunk, ChunkIndex
+from mcap.writer import CompressionType, IndexType, Writer
 
 __all__ = ["FastWriter"]
 
@@ -84,11 +87,20 @@ def _record_template(channel_id: int, size: int) -> tuple[np.dtype[Any], np.ndar
     return record, head
 
 
-class FastWriter(Writer):
-    """mcap Writer with a cheaper ``add_message`` (chunked mode); otherwise identical."""
+ZSTD_LEVEL = 3
+"""mcap's own zstd level (``zstandard.compress``' default); :class:`FastWriter` can use another."""
 
-    def __init__(self, *args: Any, **kwargs: Any) -> None:
+
+class FastWriter(Writer):
+    """mcap Writer with a cheaper ``add_message`` (chunked mode) and a choice of zstd level; otherwise identical.
+
+    ``zstd_level``: the chunk compression level when compressing with zstd (1 fastest … 22 smallest; mcap itself
+    always uses 3). At the default 3 the file is byte-identical to mcap's Writer.
+    """
+
+    def __init__(self, *args: Any, zstd_level: int = ZSTD_LEVEL, **kwargs: Any) -> None:
         super().__init__(*args, **kwargs)
+        self._zstd = zstandard.ZstdCompressor(level=zstd_level)
         stats = getattr(self, "_Writer__statistics", None)
         builder = getattr(self, "_Writer__chunk_builder", None)
         chunk_size = getattr(self, "_Writer__chunk_size", None)
@@ -102,6 +114,8 @@ class FastWriter(Writer):
             and all(hasattr(builder, a) for a in ("record_writer", "message_indices", "num_messages"))
         )
         self._fast = (stats, builder, chunk_size, finalize) if usable else None
+        own = ("compression", "enable_crcs", "flush", "stream", "record_builder", "index_types", "chunk_indices")
+        self._own_chunks = usable and all(hasattr(self, f"_Writer__{name}") for name in own)
 
     def add_message(self, channel_id: int, log_time: int, data: bytes, publish_time: int, sequence: int = 0) -> None:
         fast = self._fast
@@ -197,3 +211,50 @@ class FastWriter(Writer):
         records.write(out.tobytes())
         if records.count > chunk_size:
             finalize()
+
+    def _Writer__finalize_chunk(self) -> None:  # overrides mcap's private method of that (mangled) name
+        """mcap's ``__finalize_chunk`` (Chunk, then its MessageIndex records, then the ChunkIndex kept for the
+        summary), compressing with this writer's zstd level."""
+        own = getattr(self, "_own_chunks", False)
+        if not own or self._Writer__compression != CompressionType.ZSTD:  # type: ignore[attr-defined]
+            super()._Writer__finalize_chunk()  # type: ignore[misc]
+            return
+        builder = self._Writer__chunk_builder  # type: ignore[attr-defined]
+        if not builder or builder.num_messages == 0:
+            return
+        self._Writer__statistics.chunk_count += 1  # type: ignore[attr-defined]
+        chunk_data = builder.end()
+        compressed = self._zstd.compress(chunk_data)
+        chunk = Chunk(
+            compression="zstd",
+            data=compressed,
+            message_start_time=builder.message_start_time,
+            message_end_time=builder.message_end_time,
+            uncompressed_crc=zlib.crc32(chunk_data) if self._Writer__enable_crcs else 0,  # type: ignore[attr-defined]
+            uncompressed_size=len(chunk_data),
+        )
+        stream, records = self._Writer__stream, self._Writer__record_builder  # type: ignore[attr-defined]
+        self._Writer__flush()  # type: ignore[attr-defined]
+        chunk_start = stream.tell()
+        chunk.write(records)
+        index = ChunkIndex(
+            message_start_time=chunk.message_start_time,
+            message_end_time=chunk.message_end_time,
+            chunk_start_offset=chunk_start,
+            chunk_length=records.count,
+            message_index_offsets={},
+            message_index_length=0,
+            compression=chunk.compression,
+            compressed_size=len(compressed),
+            uncompressed_size=chunk.uncompressed_size,
+        )
+        self._Writer__flush()  # type: ignore[attr-defined]
+        index_start = stream.tell()
+        if self._Writer__index_types & IndexType.MESSAGE:  # type: ignore[attr-defined]
+            for channel_id, message_index in builder.message_indices.items():
+                index.message_index_offsets[channel_id] = index_start + records.count
+                message_index.write(records)
+        index.message_index_length = records.count
+        self._Writer__flush()  # type: ignore[attr-defined]
+        self._Writer__chunk_indices.append(index)  # type: ignore[attr-defined]
+        builder.reset()

@@ -102,6 +102,14 @@ class SalvageReport:
             text += f" ({self.problem})"
         return text
 
+    def note(self) -> str:
+        """One line for a command's notes about a salvaged input (path, chunks kept and dropped, the problem)."""
+        why = f"; {self.problem}" if self.problem else ""
+        return (
+            f"{self.path}: unfinished recording salvaged ({self.chunks_kept} chunks kept, "
+            f"{self.chunks_dropped} dropped{why})"
+        )
+
     def to_dict(self) -> dict[str, Any]:
         return {
             "path": str(self.path),

@@ -468,6 +468,7 @@ class Recorder:
                 chunk_size=self.settings.chunk_size_kb * 1024,
                 compression=_COMPRESSION[self.settings.compression],
                 enable_data_crcs=True,
+                zstd_level=self.settings.zstd_level,
             )
             writer.start(profile="", library=f"headingkit/{_version()}")
             f = _OpenFile(path=path, stream=stream, writer=writer, index=len(self._paths))

@@ -32,6 +32,8 @@ class RecordingSettings:
         chunk_size_kb: close a chunk earlier when its uncompressed size exceeds this, KiB. In [16, 65536], default
             4096.
         compression: chunk compression, one of ``"zstd"`` (default), ``"lz4"`` (needs the lz4 package), ``"none"``.
+        zstd_level: zstd compression level, 1 (fastest) … 19 (smallest). Default 1: on this data it is ≈ 1.5× faster
+            than level 3 (the mcap tools' default) for files ≈ 4 % larger.
         fsync: when flushed data is forced to the storage device: ``"chunk"`` (after every chunk, in a background
             thread so the caller never waits; survives a power cut with at most ~one flush interval lost —
             default), ``"close"`` (only when a file is finished), ``"never"`` (leave it to the OS; survives a
@@ -44,6 +46,7 @@ class RecordingSettings:
     chunk_flush_interval_s: float = 1.0
     chunk_size_kb: int = 4096
     compression: str = "zstd"
+    zstd_level: int = 1
     fsync: str = "chunk"
 
     def __post_init__(self) -> None:
@@ -57,6 +60,9 @@ class RecordingSettings:
         _check_range("chunk_size_kb", self.chunk_size_kb, 16, 65536, "[16, 65536]")
         if self.compression not in COMPRESSIONS:
             raise ConfigError(f"recording.compression (={self.compression!r}) must be one of {', '.join(COMPRESSIONS)}")
+        if isinstance(self.zstd_level, bool) or not isinstance(self.zstd_level, int):
+            raise ConfigError(f"recording.zstd_level (={self.zstd_level!r}) must be an integer in [1, 19]")
+        _check_range("zstd_level", self.zstd_level, 1, 19, "[1, 19]")
         if self.fsync not in FSYNC_POLICIES:
             raise ConfigError(f"recording.fsync (={self.fsync!r}) must be one of {', '.join(FSYNC_POLICIES)}")
 

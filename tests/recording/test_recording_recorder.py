@@ -7,6 +7,7 @@ import threading
 import tomllib
 from pathlib import Path
 
+import numpy as np
 import pytest
 from mcap.reader import NonSeekingReader, make_reader
 from recording_helpers import nan_equal, with_timestamp
@@ -275,6 +276,7 @@ def test_fast_writer_writes_the_same_bytes_as_mcap() -> None:
         w = cls(buf, chunk_size=2000, enable_data_crcs=True)
         if cls is FastWriter:
             assert w._fast is not None, "mcap internals changed: FastWriter fell back to the stock add_message"
+            assert w._own_chunks, "mcap internals changed: FastWriter fell back to the stock chunk writer"
         w.start(library="x")
         sid = w.register_schema("s", "jsonschema", b"{}")
         cids = [w.register_channel(f"/t{k}", "json", sid) for k in range(3)]
@@ -286,6 +288,47 @@ def test_fast_writer_writes_the_same_bytes_as_mcap() -> None:
         w.finish()
         outputs.append(buf.getvalue())
     assert outputs[0] == outputs[1]
+
+
+def test_fast_writer_at_another_zstd_level_writes_the_same_records() -> None:
+    """zstd level 1 changes only the compressed bytes: every chunk decompresses to what mcap's Writer put in it,
+    and the stock reader (CRCs checked) reads the same messages."""
+    import io
+
+    import zstandard
+    from mcap.records import Chunk
+    from mcap.stream_reader import StreamReader
+    from mcap.writer import Writer
+
+    from headingkit.recording._fastchunk import FastWriter
+
+    rng = np.random.default_rng(3)
+    payloads = [rng.normal(size=int(rng.integers(1, 60))).tobytes() for _ in range(600)]
+    outputs = []
+    for make in (lambda b: Writer(b, chunk_size=4000), lambda b: FastWriter(b, chunk_size=4000, zstd_level=1)):
+        buf = io.BytesIO()
+        w = make(buf)
+        w.start(library="x")
+        sid = w.register_schema("s", "jsonschema", b"{}")
+        cids = [w.register_channel(f"/t{k}", "json", sid) for k in range(3)]
+        for k, data in enumerate(payloads):
+            w.add_message(cids[k % 3], k, data, k, k)
+        w.finish()
+        outputs.append(buf.getvalue())
+    assert outputs[0] != outputs[1]  # really compressed differently
+
+    def chunks(data: bytes) -> list[bytes]:
+        records = StreamReader(io.BytesIO(data), emit_chunks=True).records
+        return [zstandard.ZstdDecompressor().decompress(r.data, max_output_size=r.uncompressed_size)
+                for r in records if isinstance(r, Chunk)]  # fmt: skip
+
+    assert chunks(outputs[0]) == chunks(outputs[1]) and len(chunks(outputs[0])) > 5
+
+    def messages(data: bytes) -> list[tuple[int, int, bytes]]:
+        reader = make_reader(io.BytesIO(data), validate_crcs=True)
+        return [(c.id, m.log_time, m.data) for _, c, m in reader.iter_messages(log_time_order=False)]
+
+    assert messages(outputs[0]) == messages(outputs[1])
 
 
 def test_write_many_equals_write(settings: RecordingSettings, tmp_path: Path) -> None:

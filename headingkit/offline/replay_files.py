@@ -1,0 +1,573 @@
+"""The file half of a replay: read the input drive window by window, write the new recording.
+
+A replay is two halves that exchange only arrays:
+
+* the *pipeline* half runs :class:`~headingkit.pipeline.Pipeline` over each window's samples;
+* the *file* half (:class:`ReplayFiles`) decompresses and indexes the input, copies its raw topics byte for byte,
+  and encodes, compresses and writes what the pipeline recorded.
+
+:func:`open_file_side` runs the file half in the caller's process or in a worker process (``spawn``; it imports only
+the recording code, ≈ 0.2 s), so that on a machine with two cores both halves work at once. The pipeline records
+into a :class:`RecorderCalls`, whose calls are applied to the real recorder by the file half, block by block, in
+the same order either way: the output file has the same bytes whichever way it ran.
+
+Memory: the file half reads one window ahead of the pipeline, so at most two windows of the input are held.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import math
+import os
+import pickle
+import queue
+import signal
+import struct
+import subprocess
+import sys
+import threading
+import time
+import traceback
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, BinaryIO, Protocol
+
+import numpy as np
+
+from headingkit.errors import HeadingkitError, RecordingError, SourceError
+from headingkit.recording import Recorder, RecordingSettings, Table, open_recording, read_tables
+
+__all__ = [
+    "COPIED_TOPICS",
+    "READ_WINDOW_NS",
+    "FileSide",
+    "FilesResult",
+    "RecorderCalls",
+    "ReplayFiles",
+    "StageTimer",
+    "WindowSamples",
+    "open_file_side",
+    "progress_fraction",
+    "usable_cores",
+]
+
+COPIED_TOPICS = ("/can/rx", "/truth/pose", "/truth/sensor")
+"""Raw topics copied unchanged (``/imu/raw`` is re-written by the pipeline from the same samples)."""
+
+READ_WINDOW_NS = 60_000_000_000
+"""Log time read at once, ns (memory holds two windows of the input, not the whole drive)."""
+
+
+@dataclass(slots=True)
+class WindowSamples:
+    """What the pipeline half gets of one window: the IMU samples (one per log time, in time order) and the
+    headings to compare against.
+
+    ``t_ns`` (N,) int64 log times; ``gyr``, ``acc`` (N, 3) rad/s, m/s²; ``mag`` (N, 3) raw field (sensor frame);
+    ``speed_mps`` (N,) NaN where unknown; ``old_heading_deg`` the logged ``/heading`` and ``true_heading_deg`` the
+    logged ``/truth/pose`` at the same times (NaN where absent); ``start_ns``/``span_ns`` the whole drive's log-time
+    range (for progress).
+    """
+
+    t_ns: np.ndarray
+    gyr: np.ndarray
+    acc: np.ndarray
+    mag: np.ndarray
+    speed_mps: np.ndarray
+    old_heading_deg: np.ndarray
+    true_heading_deg: np.ndarray
+    start_ns: int
+    span_ns: int
+
+
+@dataclass(slots=True)
+class FilesResult:
+    """What the file half did: the files written, raw messages copied, notes (salvaged inputs), times (s)."""
+
+    paths: list[Path]
+    copied: int
+    notes: list[str]
+    time_s: dict[str, float]
+
+
+class RecorderCalls:
+    """Stands in for a :class:`~headingkit.recording.Recorder`: keeps the pipeline's recording calls, in order,
+    for the file half to apply (:meth:`take`). The arrays passed are kept, not copied: callers hand over fresh ones.
+    """
+
+    __slots__ = ("_calls",)
+
+    def __init__(self) -> None:
+        self._calls: list[tuple[str, tuple[Any, ...], dict[str, Any]]] = []
+
+    def write_block(self, topic: str, t_ns: Any, columns: Any) -> None:
+        self._calls.append(("write_block", (topic, t_ns, columns), {}))
+
+    def write(self, topic: str, t_ns: int, message: Any) -> None:
+        self._calls.append(("write", (topic, t_ns, message), {}))
+
+    def log(self, level: int | str, text: str, t_ns: int, **kwargs: Any) -> None:
+        self._calls.append(("log", (level, text, t_ns), kwargs))
+
+    def attach_calibration(self, calibration: Any, t_ns: int) -> None:
+        self._calls.append(("attach_calibration", (calibration, t_ns), {}))
+
+    def take(self) -> list[tuple[str, tuple[Any, ...], dict[str, Any]]]:
+        """The calls so far (and forget them)."""
+        calls, self._calls = self._calls, []
+        return calls
+
+
+_APPLICABLE = frozenset(("write_block", "write", "log", "attach_calibration"))
+
+
+@dataclass(slots=True)
+class _Window:
+    samples: WindowSamples
+    copied: list[Table]
+    cursors: list[int] = field(default_factory=list)
+
+
+class StageTimer:
+    """Wall time per named stage, s (``t0 = timer.add(name, t0)`` after each stage)."""
+
+    def __init__(self) -> None:
+        self.totals: dict[str, float] = {}
+
+    def add(self, name: str, t0: float) -> float:
+        now = time.perf_counter()
+        self.totals[name] = self.totals.get(name, 0.0) + now - t0
+        return now
+
+
+class ReplayFiles:
+    """The file half of a replay of MCAP ``files`` into a new recording under ``out_dir``.
+
+    Use: for each of :attr:`windows`, :meth:`read` it, then :meth:`apply` the pipeline's calls block by block (each
+    followed by the raw messages up to the block's last sample) and :meth:`finish` it; then :meth:`close`.
+
+    Raises:
+        SourceError: an input cannot be read.
+    """
+
+    def __init__(
+        self,
+        files: list[Path],
+        out_dir: Path,
+        *,
+        vehicle: str,
+        config: dict[str, Any],
+        handle_signals: bool = True,
+        window_ns: int = READ_WINDOW_NS,
+    ) -> None:
+        self.files = files
+        self._notes: dict[str, None] = {}
+        self._timer = StageTimer()
+        self._prev_ns: int | None = None
+        self._copied = 0
+        self.windows = _windows(files, window_ns)
+        self._start = self.windows[0][0] if self.windows else 0
+        self._span = max(1, self.windows[-1][1] - self._start) if self.windows else 1
+        settings = RecordingSettings(directory=str(out_dir), max_file_size_mb=0.0, max_duration_s=0.0, fsync="close")
+        self._recorder = Recorder(
+            out_dir, vehicle=vehicle, config=config, settings=settings, handle_signals=handle_signals
+        )
+        self._recorder.open()
+
+    def read(self, bounds: tuple[int, int]) -> _Window:
+        """Read the window ``[lo, hi)`` of log time: its samples (overlapping files' repeats dropped) and raw topics."""
+        t0 = time.perf_counter()
+        try:
+            tables = read_tables(
+                self.files,
+                ["/imu/raw", "/heading", *COPIED_TOPICS],
+                *bounds,
+                on_salvage=lambda report: self._notes.setdefault(report.note()),
+            )
+        except RecordingError as err:
+            raise SourceError(f"cannot read {', '.join(map(str, self.files))}: {err}") from err
+        imu = tables["/imu/raw"]
+        t_ns = imu.t_ns
+        keep = np.ones(t_ns.shape[0], dtype=bool)
+        keep[1:] = np.diff(t_ns) > 0  # overlapping files repeat samples: one sample per time
+        if self._prev_ns is not None and t_ns.size:
+            keep &= t_ns > self._prev_ns
+        t_ns = t_ns[keep]
+        if t_ns.size:
+            self._prev_ns = int(t_ns[-1])
+        gyr, acc, mag, speed = (np.asarray(imu[k][keep], dtype=float) for k in ("gyr", "acc", "mag", "speed_mps"))
+        samples = WindowSamples(
+            t_ns=t_ns,
+            gyr=gyr,
+            acc=acc,
+            mag=mag,
+            speed_mps=speed,
+            old_heading_deg=tables["/heading"].at("heading_deg", t_ns),
+            true_heading_deg=tables["/truth/pose"].at("heading_deg", t_ns),
+            start_ns=self._start,
+            span_ns=self._span,
+        )
+        copied = [tables[topic] for topic in COPIED_TOPICS if len(tables[topic])]
+        self._timer.add("read", t0)
+        return _Window(samples, copied, [0] * len(copied))
+
+    def apply(self, window: _Window, calls: list[tuple[str, tuple[Any, ...], dict[str, Any]]], end_ns: int) -> None:
+        """Apply the pipeline's recording ``calls`` of one block, then copy the raw messages up to ``end_ns``."""
+        t0 = time.perf_counter()
+        rec = self._recorder
+        for name, args, kwargs in calls:
+            if name not in _APPLICABLE:
+                raise RecordingError(f"replay: {name!r} is not a recorder call")
+            getattr(rec, name)(*args, **kwargs)
+        t0 = self._timer.add("write", t0)
+        # The raw topics of the same time span, so the new file's chunks hold the same seconds as the old's.
+        for k, table in enumerate(window.copied):
+            stop = int(np.searchsorted(table.t_ns, end_ns, side="right"))
+            self._copy(table, window.cursors[k], stop)
+            window.cursors[k] = max(window.cursors[k], stop)
+        self._timer.add("copy", t0)
+
+    def finish(self, window: _Window) -> None:
+        """Copy the window's raw messages after its last sample."""
+        t0 = time.perf_counter()
+        for k, table in enumerate(window.copied):
+            self._copy(table, window.cursors[k], len(table))
+            window.cursors[k] = len(table)
+        self._timer.add("copy", t0)
+
+    def _copy(self, table: Table, start: int, stop: int) -> None:
+        if stop > start:
+            self._recorder.write_rows(table.topic, table.t_ns[start:stop], table.raw()[start:stop])
+            self._copied += stop - start
+
+    def close(self) -> FilesResult:
+        """Finish the recording."""
+        t0 = time.perf_counter()
+        self._recorder.close()
+        self._timer.add("write", t0)
+        return FilesResult(self._recorder.paths, self._copied, list(self._notes), self._timer.totals)
+
+    def abort(self) -> None:
+        """Stop writing (the caller discards the output)."""
+        with contextlib.suppress(Exception):
+            self._recorder.close(_raise_pending=False)
+
+
+def _windows(files: list[Path], width_ns: int) -> list[tuple[int, int]]:
+    """Consecutive ``[lo, hi)`` log-time windows covering every message of ``files``."""
+    starts, ends = [], []
+    for p in files:
+        try:
+            c = open_recording(p)
+        except RecordingError as err:
+            raise SourceError(f"cannot read {p}: {err}") from err
+        if c.start_ns is not None and c.end_ns is not None:
+            starts.append(c.start_ns)
+            ends.append(c.end_ns)
+    if not starts:
+        return []
+    lo, end = min(starts), max(ends) + 1
+    return [(a, min(a + width_ns, end)) for a in range(lo, end, width_ns)]
+
+
+# ------------------------------------------------------------------------------------------------ the two ways
+Calls = list[tuple[str, tuple[Any, ...], dict[str, Any]]]
+
+
+class FileSide(Protocol):
+    """The file half as the pipeline half drives it."""
+
+    def windows(self) -> Iterator[WindowSamples]:
+        """Each window's samples, in time order; :meth:`end_window` must follow each before the next is taken."""
+        ...
+
+    def write(self, calls: Calls, end_ns: int) -> None:
+        """One block's recording calls; ``end_ns`` the log time of its last sample."""
+        ...
+
+    def end_window(self) -> None:
+        """The current window's blocks are all written."""
+        ...
+
+    def close(self) -> FilesResult:
+        """Finish the output file."""
+        ...
+
+    def abort(self) -> None:
+        """Give up (the output is discarded by the caller); idempotent."""
+        ...
+
+
+@dataclass(frozen=True, slots=True)
+class _Spec:
+    files: list[Path]
+    out_dir: Path
+    vehicle: str
+    config: dict[str, Any]
+    window_ns: int
+
+
+class _InProcess:
+    """The file half in this process."""
+
+    def __init__(self, spec: _Spec) -> None:
+        self._files = ReplayFiles(
+            spec.files, spec.out_dir, vehicle=spec.vehicle, config=spec.config, window_ns=spec.window_ns
+        )
+        self._window: _Window | None = None
+
+    def windows(self) -> Iterator[WindowSamples]:
+        for bounds in self._files.windows:
+            self._window = self._files.read(bounds)
+            yield self._window.samples
+
+    def write(self, calls: Calls, end_ns: int) -> None:
+        assert self._window is not None
+        self._files.apply(self._window, calls, end_ns)
+
+    def end_window(self) -> None:
+        assert self._window is not None
+        self._files.finish(self._window)
+        self._window = None
+
+    def close(self) -> FilesResult:
+        return self._files.close()
+
+    def abort(self) -> None:
+        self._files.abort()
+
+
+class _Channel:
+    """Pickled messages over a pair of pipes (8-byte length, then the pickle).
+
+    Sending goes through a thread, so a side never blocks on a full pipe while the other side is itself sending
+    (each reads only between its own steps). Receiving blocks; the other side's end (exit, crash, kill) shows as
+    :class:`EOFError`.
+    """
+
+    def __init__(self, reader: BinaryIO, writer: BinaryIO) -> None:
+        self._reader = reader
+        self._writer = writer
+        self._outbox: queue.SimpleQueue[bytes | None] = queue.SimpleQueue()
+        self._pump = threading.Thread(target=self._send_all, name="headingkit-replay-pipe", daemon=True)
+        self._pump.start()
+
+    def send(self, message: Any) -> None:
+        # Pickled now, not later in the thread: the caller may reuse its arrays afterwards.
+        self._outbox.put(pickle.dumps(message, protocol=pickle.HIGHEST_PROTOCOL))
+
+    def _send_all(self) -> None:
+        try:
+            while (data := self._outbox.get()) is not None:
+                self._writer.write(_LENGTH.pack(len(data)))
+                self._writer.write(data)
+                self._writer.flush()
+        except (OSError, ValueError):  # the other side has gone: its receiver reports that
+            pass
+
+    def recv(self) -> Any:
+        head = self._reader.read(_LENGTH.size)
+        if len(head) < _LENGTH.size:
+            raise EOFError
+        (size,) = _LENGTH.unpack(head)
+        data = self._reader.read(size)
+        if len(data) < size:
+            raise EOFError
+        return pickle.loads(data)
+
+    def stop(self) -> None:
+        """Let the sending thread end after what is queued (without waiting for it)."""
+        self._outbox.put(None)
+
+    def close(self) -> None:
+        """Send what is queued, then close the sending pipe."""
+        self._outbox.put(None)
+        self._pump.join()
+        with contextlib.suppress(OSError, ValueError):
+            self._writer.close()
+
+
+_LENGTH = struct.Struct("<Q")
+_WORKER_COMMAND = "from headingkit.offline.replay_files import worker_main; worker_main()"
+
+
+class _InWorker:
+    """The file half in a worker process (``python -c`` importing only the recording code), talking through its
+    standard input and output."""
+
+    def __init__(self, spec: _Spec) -> None:
+        self._process = subprocess.Popen(
+            [sys.executable, "-c", _WORKER_COMMAND], stdin=subprocess.PIPE, stdout=subprocess.PIPE
+        )
+        assert self._process.stdin is not None and self._process.stdout is not None
+        self._channel = _Channel(self._process.stdout, self._process.stdin)
+        self._channel.send(spec)
+        self.waited_s = 0.0
+
+    def _reply(self) -> tuple[str, Any]:
+        try:
+            kind, value = self._channel.recv()
+        except EOFError:
+            try:
+                code = self._process.wait(timeout=10.0)
+            except subprocess.TimeoutExpired:
+                self._process.kill()
+                code = self._process.wait()
+            raise RecordingError(f"the replay's file process ended unexpectedly (exit code {code})") from None
+        if kind == "error":
+            raise value
+        if kind == "crash":
+            raise RuntimeError(f"the replay's file process failed:\n{value}")
+        return kind, value
+
+    def windows(self) -> Iterator[WindowSamples]:
+        while True:
+            kind, value = self._reply()
+            if kind == "end":
+                return
+            yield value
+
+    def write(self, calls: Calls, end_ns: int) -> None:
+        self._channel.send(("write", calls, end_ns))
+
+    def end_window(self) -> None:
+        self._channel.send(("end_window", None, 0))
+
+    def close(self) -> FilesResult:
+        self._channel.send(("close", None, 0))
+        kind, value = self._reply()
+        if kind != "done":
+            raise RecordingError(f"the replay's file process answered {kind!r} to close")
+        self._channel.close()
+        self._process.wait(timeout=30.0)
+        self._close_pipes()
+        return value  # type: ignore[no-any-return]
+
+    def abort(self) -> None:
+        self._channel.stop()
+        if self._process.poll() is None:
+            self._process.kill()
+        self._process.wait(timeout=30.0)
+        self._close_pipes()
+
+    def _close_pipes(self) -> None:
+        for pipe in (self._process.stdin, self._process.stdout):
+            with contextlib.suppress(OSError, ValueError):
+                if pipe is not None:
+                    pipe.close()
+
+
+def worker_main() -> None:
+    """Entry point of the worker process: the spec, then requests on standard input; replies on standard output.
+
+    Standard output is kept for the replies only (anything printed goes to standard error instead).
+    """
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the parent's to handle: it stops this process
+    replies_out = os.fdopen(os.dup(1), "wb")
+    os.dup2(2, 1)
+    channel = _Channel(os.fdopen(os.dup(0), "rb"), replies_out)
+    try:
+        _serve(channel.recv(), channel)
+    except EOFError:  # the parent has gone
+        pass
+    finally:
+        channel.close()
+
+
+def _serve(spec: _Spec, channel: _Channel) -> None:
+    """Read a window ahead, then write the previous one as its requests arrive."""
+    files: ReplayFiles | None = None
+    try:
+        files = ReplayFiles(
+            spec.files,
+            spec.out_dir,
+            vehicle=spec.vehicle,
+            config=spec.config,
+            handle_signals=False,
+            window_ns=spec.window_ns,
+        )
+        previous: _Window | None = None
+        for bounds in files.windows:
+            window = files.read(bounds)
+            channel.send(("window", window.samples))
+            if previous is not None:
+                _write_window(files, previous, channel)
+            previous = window
+        channel.send(("end", None))
+        if previous is not None:
+            _write_window(files, previous, channel)
+        kind, _, _ = channel.recv()
+        if kind != "close":
+            raise RecordingError(f"replay: expected close, got {kind!r}")
+        channel.send(("done", files.close()))
+    except EOFError:
+        if files is not None:
+            files.abort()
+        raise
+    except HeadingkitError as err:
+        if files is not None:
+            files.abort()
+        channel.send(_portable(err))
+    except Exception:  # reported to the parent, which raises it
+        if files is not None:
+            files.abort()
+        channel.send(("crash", traceback.format_exc()))
+
+
+def _write_window(files: ReplayFiles, window: _Window, channel: _Channel) -> None:
+    while True:
+        kind, calls, end_ns = channel.recv()
+        if kind == "write":
+            files.apply(window, calls, end_ns)
+        elif kind == "end_window":
+            files.finish(window)
+            return
+        else:
+            raise RecordingError(f"replay: unexpected request {kind!r} while writing a window")
+
+
+def _portable(err: BaseException) -> tuple[str, Any]:
+    """The error as a reply the parent can unpickle (its text when the exception itself does not pickle)."""
+    try:
+        pickle.loads(pickle.dumps(err))
+    except Exception:
+        return ("crash", "".join(traceback.format_exception(err)))
+    return ("error", err)
+
+
+def usable_cores() -> int:
+    """CPUs this process may run on."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # not on Linux
+        return os.cpu_count() or 1
+
+
+def open_file_side(
+    files: list[Path],
+    out_dir: Path,
+    *,
+    vehicle: str,
+    config: dict[str, Any],
+    parallel: bool | None = None,
+    window_ns: int = READ_WINDOW_NS,
+) -> tuple[FileSide, bool]:
+    """Start the file half (in a worker process when ``parallel``; None: when this process may use ≥ 2 cores).
+
+    Returns the file side and whether it runs in a worker.
+    """
+    if parallel is None:
+        parallel = usable_cores() >= 2
+    spec = _Spec(files, out_dir, vehicle, config, window_ns)
+    if parallel:
+        return _InWorker(spec), True
+    return _InProcess(spec), False
+
+
+def progress_fraction(samples: WindowSamples, index: int) -> float:
+    """Fraction (0..1) of the drive's log time done at sample ``index`` of a window."""
+    if samples.t_ns.size == 0:
+        return 0.0
+    f = (int(samples.t_ns[index]) - samples.start_ns) / samples.span_ns
+    return min(1.0, max(0.0, f)) if math.isfinite(f) else 0.0
