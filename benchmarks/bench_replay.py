@@ -4,7 +4,8 @@ Run: ``python benchmarks/bench_replay.py [--minutes 60]``. A simulated drive at 
 ``headingkit run --simulate`` records it (``/can/rx`` 3 frames per sample, ``/imu/raw``, every derived topic,
 ``/truth/*``), then:
 
-* replay: :func:`headingkit.offline.replay` (read + copy raw topics + pipeline + record derived topics);
+* replay: :func:`headingkit.offline.replay` (read + copy raw topics + pipeline + record derived topics), with its
+  file half in a worker process (the default on ≥ 2 cores) and all in one process (``parallel=False``);
 * live: the same samples through :class:`~headingkit.pipeline.Pipeline` in live-sized blocks (10 samples = 50 ms,
   as ``run`` polls) recording to MCAP, and without recording;
 * where time goes: reading the log's tables, the pipeline's numeric work alone.
@@ -87,10 +88,14 @@ def main() -> None:
         print(f"  read_tables, every per-sample topic: {read_s:7.2f} s  {n / read_s:10,.0f} samples/s")
         print(f"  load_drive (/imu/raw,/heading,/truth/pose): {load_s:7.2f} s  {n / load_s:10,.0f} samples/s")
 
-        res = replay(files, config, cal, d / "replayed.mcap")  # type: ignore[arg-type]
-        print(f"replay end to end                  : {res.wall_s:7.2f} s  {res.samples_per_s:10,.0f} samples/s")
-        for k, v in res.time_s.items():
-            print(f"    {k:30s} : {v:7.2f} s  ({100 * v / res.wall_s:4.1f} %)")
+        results = {}
+        for parallel, label in ((True, "file half in a worker process"), (False, "all in one process")):
+            res = replay(files, config, cal, d / f"replayed-{parallel}.mcap", parallel=parallel)  # type: ignore[arg-type]
+            results[parallel] = res
+            print(f"replay end to end, {label:30s}: {res.wall_s:7.2f} s  {res.samples_per_s:10,.0f} samples/s")
+            for k, v in res.time_s.items():
+                print(f"    {k:44s} : {v:7.2f} s  ({100 * v / res.wall_s:4.1f} % of the wall time)")
+        res = results[True]
 
         for label, block, record in (
             ("live blocks of 10, recording", 10, True),
@@ -105,7 +110,7 @@ def main() -> None:
                     sl = slice(i, i + block)
                     pipe.process(drive.t[sl], drive.gyr[sl], drive.acc[sl], drive.mag[sl], drive.speed_mps[sl])
                 wall = time.perf_counter() - t
-            print(f"pipeline, {label:30s}: {wall:7.2f} s  {n / wall:10,.0f} samples/s")
+            print(f"pipeline, {label:40s}: {wall:7.2f} s  {n / wall:10,.0f} samples/s")
 
         print(f"target: ≥ 100,000 samples/s end to end; replay reached {res.samples_per_s:,.0f} samples/s")
 

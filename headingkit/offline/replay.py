@@ -158,11 +158,8 @@ def replay(
     result = ReplayResult(out=out_path)
     wall0 = time.perf_counter()
     try:
-        if kind == "mcap":
-            written = _run_mcap(files, config, calibration, tmp_dir, result, recalibration, parallel, progress,
-                                block_samples)  # fmt: skip
-        else:
-            written = _run_can(files, config, calibration, tmp_dir, result, recalibration, progress, block_samples)
+        job = _Job(files, config, calibration, tmp_dir, recalibration, progress, block_samples)
+        written = _run_mcap(job, result, parallel) if kind == "mcap" else _run_can(job, result)
         if result.samples == 0:
             raise InputError(f"no IMU samples in {', '.join(map(str, files))}")
         if len(written) != 1:
@@ -183,22 +180,31 @@ def replay(
     return result
 
 
-def _run_mcap(
-    files: list[Path],
-    config: VehicleConfig,
-    calibration: Calibration,
-    tmp_dir: Path,
-    result: ReplayResult,
-    recalibration: bool | None,
-    parallel: bool | None,
-    progress: ProgressCallback | None,
-    block_samples: int,
-) -> list[Path]:
-    side, result.parallel = open_file_side(files, tmp_dir, vehicle=config.name, config=config.to_dict(),
+@dataclass(frozen=True, slots=True)
+class _Job:
+    """One replay's inputs (``out_dir``: the temporary directory the new recording is written to)."""
+
+    files: list[Path]
+    config: VehicleConfig
+    calibration: Calibration
+    out_dir: Path
+    recalibration: bool | None
+    progress: ProgressCallback | None
+    block_samples: int
+
+    def pipeline(self, recorder: Any) -> Pipeline:
+        return Pipeline(
+            self.config, self.calibration, recorder=recorder, recalibration=self.recalibration, persist=False
+        )
+
+
+def _run_mcap(job: _Job, result: ReplayResult, parallel: bool | None) -> list[Path]:
+    config = job.config
+    side, result.parallel = open_file_side(job.files, job.out_dir, vehicle=config.name, config=config.to_dict(),
                                            parallel=parallel)  # fmt: skip
     try:
-        pipeline = Pipeline(config, calibration, recorder=RecorderCalls(), recalibration=recalibration, persist=False)
-        _replay_mcap(side, pipeline, result, progress, block_samples)
+        pipeline = job.pipeline(RecorderCalls())
+        _replay_mcap(side, pipeline, result, job.progress, job.block_samples)
         done = side.close()
     except BaseException:
         side.abort()
@@ -262,20 +268,12 @@ def _replay_mcap(
         result.stats["old_vs_truth"] = heading_stats(h_old - h_true)
 
 
-def _run_can(
-    files: list[Path],
-    config: VehicleConfig,
-    calibration: Calibration,
-    tmp_dir: Path,
-    result: ReplayResult,
-    recalibration: bool | None,
-    progress: ProgressCallback | None,
-    block_samples: int,
-) -> list[Path]:
-    settings = RecordingSettings(directory=str(tmp_dir), max_file_size_mb=0.0, max_duration_s=0.0, fsync="close")
-    with Recorder(tmp_dir, vehicle=config.name, config=config.to_dict(), settings=settings) as rec:
-        pipeline = Pipeline(config, calibration, recorder=rec, recalibration=recalibration, persist=False)
-        _replay_can(files, config, pipeline, rec, result, progress, block_samples)
+def _run_can(job: _Job, result: ReplayResult) -> list[Path]:
+    config = job.config
+    settings = RecordingSettings(directory=str(job.out_dir), max_file_size_mb=0.0, max_duration_s=0.0, fsync="close")
+    with Recorder(job.out_dir, vehicle=config.name, config=config.to_dict(), settings=settings) as rec:
+        pipeline = job.pipeline(rec)
+        _replay_can(job.files, config, pipeline, rec, result, job.progress, job.block_samples)
         result.calibration_events = dict(pipeline.counters.events)
     return rec.paths
 
