@@ -109,6 +109,7 @@ def run_with_recalibration(
             k − 1 (e.g. to record the monitor's statistics at whole seconds without splitting the run).
     """
     t_arr = np.asarray(t, dtype=float)
+    t_list = t_arr.tolist()  # the same times as Python floats (float(t_arr[k]) without numpy's scalar overhead)
     g, a, m = (np.asarray(v, dtype=float) for v in (gyr, acc, mag))
     v = None if speed_mps is None else np.asarray(speed_mps, dtype=float)
     n = t_arr.shape[0]
@@ -139,6 +140,7 @@ def run_with_recalibration(
         new_cal: CalibrationLike | None = None
         new_force = force
         live_coverage = recal.coverage if recal.settings.enabled else None
+        acc_rejected, quat = res.acc_rejected, res.quat
         k = i
         while k < j:
             while mark_i < len(pending_marks) and pending_marks[mark_i] <= k:
@@ -149,16 +151,14 @@ def run_with_recalibration(
             quiet = recal.quiet_samples(t_arr[k:until])
             if quiet:  # the decimated monitor ignores these samples: the live state holds over them
                 state_code[k : k + quiet] = STATE_CODES[recal.state]
-                forced[k : k + quiet] = force
                 if live_coverage is not None:
                     coverage[k : k + quiet] = live_coverage
                 k += quiet
                 if k >= until:
                     continue
-            ok = not bool(res.acc_rejected[k - i])
-            u = recal.step(float(t_arr[k]), m[k], a[k], dynamics_ok=ok, quat_nb=res.quat[k - i])
+            ok = not acc_rejected[k - i]
+            u = recal.step(t_list[k], m[k], a[k], dynamics_ok=ok, quat_nb=quat[k - i])
             state_code[k] = STATE_CODES[u.state]
-            forced[k] = force
             if u.coverage is not None:
                 coverage[k] = u.coverage
             live_coverage = u.coverage
@@ -168,9 +168,10 @@ def run_with_recalibration(
                 new_force = u.force_mag_rejected
                 if u.changed:
                     new_cal = u.calibration
-                    swaps.append((float(t_arr[k]), u.calibration))
+                    swaps.append((t_list[k], u.calibration))
                 break
             k += 1
+        forced[i:stop] = force  # every sample of [i, stop) ran with this hint
         if stop < j:  # the recalibrator changed its output at stop − 1: redo the filter up to there only
             filt.state = snapshot
             res = filt.process(

@@ -31,11 +31,12 @@ from __future__ import annotations
 
 import copy
 import math
-from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 from numpy.typing import ArrayLike
 
+from headingkit.calibration.result import Calibration
 from headingkit.conventions import wrap_pi
 from headingkit.recal.residual import CalibrationLike, SlidingMedian
 from headingkit.recal.settings import RecalSettings
@@ -58,6 +59,32 @@ def _horizontal(qw: float, qx: float, qy: float, qz: float, hx: float, hy: float
     r00, r01, r02 = 1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)
     r10, r11, r12 = 2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)
     return r00 * hx + r01 * hy + r02 * hz, r10 * hx + r11 * hy + r12 * hz
+
+
+class _OneSampleApply:
+    """``calibration.apply`` of one raw (3,) sample, as a float64 array.
+
+    For a :class:`~headingkit.calibration.result.Calibration` (immutable: frozen, its arrays read-only) that is
+    ``(raw − b) @ (R K)ᵀ`` — the very expression of ``Calibration.apply`` — with ``R K`` formed once here instead
+    of on every call, so the numbers are the same bit for bit. Any other calibration (or input shape) goes through
+    its own ``apply``.
+    """
+
+    __slots__ = ("_calibration", "_hard_iron", "_matrix_t")
+
+    def __init__(self, calibration: CalibrationLike) -> None:
+        self._calibration = calibration
+        self._hard_iron: np.ndarray | None = None
+        self._matrix_t: np.ndarray | None = None
+        if isinstance(calibration, Calibration) and type(calibration).apply is Calibration.apply:
+            self._hard_iron = calibration.hard_iron
+            self._matrix_t = calibration.matrix.T
+
+    def __call__(self, raw: np.ndarray) -> np.ndarray:
+        """Calibrated field (3,) of the raw field ``raw`` (float64)."""
+        if self._matrix_t is not None and raw.shape == (3,):
+            return (raw - self._hard_iron) @ self._matrix_t
+        return np.asarray(self._calibration.apply(raw), dtype=float)
 
 
 class AngleChannel:
@@ -104,10 +131,8 @@ class AngleChannel:
             if self.ref is None or self.sigma is None:
                 return float("nan")
         res = (value - self.ref + math.pi) % _TWO_PI - math.pi  # wrap_pi on a float
-        if nominal:
-            self._abs.push(t, abs(res))
-            if len(self._abs) >= self.settings.min_window_samples:
-                self.sigma = max(self.floor, self._abs.quantile(0.9) / 1.645)
+        if nominal and self._abs.push(t, abs(res)) >= self.settings.min_window_samples:
+            self.sigma = max(self.floor, self._abs.quantile(0.9) / 1.645)
         return res
 
     def _learn_step(self, t: float, value: float) -> None:
@@ -125,10 +150,13 @@ class AngleChannel:
             self._learn, self._learn_t0 = [], None
 
 
-@dataclass(frozen=True, slots=True)
-class MonitorSample:
+class MonitorSample(NamedTuple):
     """One monitored sample: residuals (r fraction of H; dip and heading residuals rad, nan when not available),
-    normalised deviation, level, CUSUM, verdicts."""
+    normalised deviation, level, CUSUM, verdicts.
+
+    An immutable record; a named tuple because one is made per monitored sample (~10 Hz), and a tuple is built
+    several times faster than a frozen dataclass.
+    """
 
     t: float
     norm_residual: float
@@ -171,6 +199,11 @@ class DriftMonitor:
         self.calibration = calibration
         self.settings = settings
         h = float(calibration.field_strength)
+        self._strength = h
+        self._apply = _OneSampleApply(calibration)
+        rate = settings.monitor_rate_hz
+        # Smallest spacing of two monitored samples, s (None: every sample), so that due(t) ⇔ t − t_last ≥ it.
+        self._min_dt = 1.0 / rate - 1e-9 if rate > 0 else None
         rms = float(getattr(calibration, "residual_rms", 0.0) or 0.0)
         self.sigma_norm = max(rms / h if h > 0 and math.isfinite(rms) else 0.0, settings.norm_sigma_floor)
         self.threshold_norm = max(settings.threshold_sigmas * self.sigma_norm, settings.min_norm_shift)
@@ -268,19 +301,18 @@ class DriftMonitor:
     # ------------------------------------------------------------------ step
     def due(self, t: float) -> bool:
         """Whether a sample at ``t`` (s) is due under the ``monitor_rate_hz`` decimation."""
-        rate = self.settings.monitor_rate_hz
-        return self._t_last is None or rate <= 0 or t - self._t_last >= 1.0 / rate - 1e-9
+        return self._t_last is None or self._min_dt is None or t - self._t_last >= self._min_dt
 
     def first_due(self, t: np.ndarray) -> int:
         """Index of the first sample of the time array ``t`` (s) that :meth:`due` accepts (``len(t)`` if none).
 
         The same comparison as :meth:`due`, vectorised, so a caller may skip the samples before it exactly.
         """
-        rate = self.settings.monitor_rate_hz
-        if self._t_last is None or rate <= 0 or t.size == 0:
+        if self._t_last is None or self._min_dt is None or t.size == 0:
             return 0
-        due = (t - self._t_last) >= 1.0 / rate - 1e-9
-        return int(due.argmax()) if due.any() else int(t.size)
+        due = (t - self._t_last) >= self._min_dt
+        first = int(due.argmax())  # the first True, or 0 when there is none
+        return first if due[first] else int(t.size)
 
     def push(
         self,
@@ -296,27 +328,27 @@ class DriftMonitor:
         The dip residual is used only when ``dynamics_ok`` (it needs the accelerometer's gravity); the norm residual
         on every sample unless ``settings.norm_needs_dynamics_ok``.
         """
-        if (self.settings.norm_needs_dynamics_ok and not dynamics_ok) or not self.due(t):
+        settings = self.settings
+        if (settings.norm_needs_dynamics_ok and not dynamics_ok) or not self.due(t):
             return None
         self._t_last = t
         # Scalar arithmetic on Python floats: for one 3-vector numpy's per-call overhead dominates.
-        h = np.asarray(self.calibration.apply(np.asarray(mag_raw, dtype=float)), dtype=float)
-        hx, hy, hz = h.tolist()
-        strength = float(self.calibration.field_strength)
+        hx, hy, hz = self._apply(np.asarray(mag_raw, dtype=float)).tolist()
+        strength = self._strength
         h_norm = math.sqrt(hx * hx + hy * hy + hz * hz)
         r = h_norm / strength - 1.0
         level, short = self.level, self.short_level
         nominal = self.cusum == 0.0 and not (1.0 < level < math.inf or 1.0 < short < math.inf)  # finite and > 1
         x = abs(r) / self.threshold_norm
         dip_res = heading_res = math.nan
-        if self.settings.use_dip and dynamics_ok and acc is not None:
+        if settings.use_dip and dynamics_ok and acc is not None:
             ax, ay, az = np.asarray(acc, dtype=float).tolist()
             if math.isfinite(ax) and math.isfinite(ay) and math.isfinite(az):
                 dip_res = self.dip.residual(t, _dip(hx, hy, hz, h_norm, ax, ay, az), nominal)
                 theta = self.dip.threshold
                 if theta is not None and math.isfinite(dip_res):
                     x = max(x, abs(dip_res) / theta)
-        if self.heading_enabled and self.settings.use_heading and quat_nb is not None:
+        if self.heading_enabled and settings.use_heading and quat_nb is not None:
             qw, qx, qy, qz = np.asarray(quat_nb, dtype=float).tolist()
             if math.isfinite(qw) and math.isfinite(qx) and math.isfinite(qy) and math.isfinite(qz):
                 hn_x, hn_y = _horizontal(qw, qx, qy, qz, hx, hy, hz)
@@ -325,21 +357,21 @@ class DriftMonitor:
                     theta = self.heading.threshold
                     if theta is not None and math.isfinite(heading_res):
                         x = max(x, abs(heading_res) / theta)
-        self._level.push(t, x)
+        n_level = self._level.push(t, x)
         self._short.push(t, x)
-        self.short_level = self._short.median()
+        self.short_level = short = self._short.median()
         self._signed.push(t, r)
         dt = 0.0 if self._t_level is None else t - self._t_level
         self._t_level = t
-        if len(self._level) >= self.settings.min_window_samples:
-            self.level = self._level.median()
-            both = min(self.level, self.short_level)
-            excess = both - 1.0
+        cusum = self.cusum
+        if n_level >= settings.min_window_samples:
+            self.level = level = self._level.median()
+            excess = min(level, short) - 1.0
             excess = math.nan if math.isnan(excess) else min(1.0, max(-1.0, excess))  # np.clip semantics
-            self.cusum = max(0.0, self.cusum + dt * excess)
+            self.cusum = cusum = max(0.0, cusum + dt * excess)
         else:
-            self.level = float("nan")
-        triggered = self.cusum >= self.settings.persist_s
-        drifting = self.cusum > 0.0 or (math.isfinite(self.level) and self.level > 1.0)
-        self.last = MonitorSample(t, r, dip_res, heading_res, x, self.level, self.cusum, drifting, triggered)
-        return self.last
+            self.level = level = math.nan
+        triggered = cusum >= settings.persist_s
+        drifting = cusum > 0.0 or (math.isfinite(level) and level > 1.0)
+        self.last = sample = MonitorSample(t, r, dip_res, heading_res, x, level, cusum, drifting, triggered)
+        return sample

@@ -26,7 +26,7 @@ import copy
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -75,9 +75,8 @@ def _split_metrics(metrics: dict[str, Any]) -> tuple[dict[str, float], str]:
     return numbers, "; ".join(words)
 
 
-@dataclass(frozen=True, slots=True)
-class RecalUpdate:
-    """Result of one :meth:`Recalibrator.step`.
+class RecalUpdate(NamedTuple):
+    """Result of one :meth:`Recalibrator.step` (an immutable record; a named tuple, cheap to build per sample).
 
     Attributes:
         calibration: the calibration to use from the next sample on.
@@ -239,7 +238,7 @@ class Recalibrator:
         mag = np.asarray(mag_raw, dtype=float)
         q = None if quat_nb is None else np.asarray(quat_nb, dtype=float)
         a = None if acc is None else np.asarray(acc, dtype=float)
-        if not np.all(np.isfinite(mag)):
+        if not all(map(math.isfinite, mag.ravel().tolist())):  # np.all(np.isfinite(mag)) without numpy's overhead
             return RecalUpdate(self.calibration, False, (), self.state, self.forcing, self.coverage, None)
         events: list[dict[str, Any]] = []
         before = self.calibration

@@ -87,7 +87,11 @@ def score(
 
 
 class SlidingMedian:
-    """Median of the values seen in the last ``window_s`` seconds (sorted list + FIFO, O(n) per update, n small)."""
+    """Median of the values seen in the last ``window_s`` seconds (sorted list + FIFO, O(n) per update, n small).
+
+    A value pushed at ``t_i`` is retired by the push at ``t`` once ``t_i ≤ t − window_s``; the window therefore
+    holds the values with ``t − window_s < t_i ≤ t``.
+    """
 
     __slots__ = ("_fifo", "_sorted", "window_s")
 
@@ -104,32 +108,38 @@ class SlidingMedian:
         self._fifo.clear()
         self._sorted.clear()
 
-    def push(self, t: float, value: float) -> None:
-        """Add ``value`` observed at time ``t`` (s, non-decreasing) and retire values older than the window."""
-        self._fifo.append((t, value))
-        bisect.insort(self._sorted, value)
-        while self._fifo and self._fifo[0][0] <= t - self.window_s:
-            _, old = self._fifo.popleft()
-            del self._sorted[bisect.bisect_left(self._sorted, old)]
+    def push(self, t: float, value: float) -> int:
+        """Add ``value`` observed at time ``t`` (s, non-decreasing), retire values older than the window and return
+        the number of values now in the window."""
+        fifo, ordered = self._fifo, self._sorted
+        fifo.append((t, value))
+        bisect.insort(ordered, value)
+        cutoff = t - self.window_s
+        while fifo and fifo[0][0] <= cutoff:
+            del ordered[bisect.bisect_left(ordered, fifo.popleft()[1])]
+        return len(ordered)
 
     def values(self) -> list[float]:
         """The values in the window, sorted."""
         return list(self._sorted)
 
     def median(self) -> float:
-        """Median of the window (nan when empty)."""
-        n = len(self._sorted)
+        """Median of the window (nan when empty): the middle value, or the mean of the two middle ones."""
+        ordered = self._sorted
+        n = len(ordered)
         if n == 0:
             return float("nan")
         mid = n // 2
-        return self._sorted[mid] if n % 2 else 0.5 * (self._sorted[mid - 1] + self._sorted[mid])
+        return ordered[mid] if n % 2 else 0.5 * (ordered[mid - 1] + ordered[mid])
 
     def quantile(self, q: float) -> float:
-        """Empirical ``q`` quantile (nearest rank) of the window (nan when empty)."""
-        n = len(self._sorted)
+        """Empirical ``q`` quantile (nearest rank): the ``round(q (n − 1))``-th smallest of the n values (nan when
+        empty)."""
+        ordered = self._sorted
+        n = len(ordered)
         if n == 0:
             return float("nan")
-        return self._sorted[min(n - 1, max(0, round(q * (n - 1))))]
+        return ordered[min(n - 1, max(0, round(q * (n - 1))))]
 
     def copy(self) -> SlidingMedian:
         """Independent copy."""
