@@ -126,14 +126,20 @@ class AngleChannel:
 
     def residual(self, t: float, value: float, nominal: bool) -> float:
         """``wrap(value − ref)`` (rad), nan while the reference is being learned; tracks σ on nominal samples."""
+        return self.deviation(t, value, nominal)[0]
+
+    def deviation(self, t: float, value: float, nominal: bool) -> tuple[float, float]:
+        """The residual ``res = wrap(value − ref)`` (rad) and its normalised size ``|res| / θ`` (nan while the
+        reference or σ is being learned); on nominal samples σ then follows ``q90(|res|) / 1.645`` (see class)."""
         if self.ref is None or self.sigma is None:
             self._learn_step(t, value)
             if self.ref is None or self.sigma is None:
-                return float("nan")
+                return math.nan, math.nan
         res = (value - self.ref + math.pi) % _TWO_PI - math.pi  # wrap_pi on a float
         if nominal and self._abs.push(t, abs(res)) >= self.settings.min_window_samples:
             self.sigma = max(self.floor, self._abs.quantile(0.9) / 1.645)
-        return res
+        theta = max(self.settings.threshold_sigmas * self.sigma, self.min_shift)  # self.threshold; σ is known here
+        return res, (abs(res) / theta if math.isfinite(res) else math.nan)
 
     def _learn_step(self, t: float, value: float) -> None:
         if self._learn_t0 is None:
@@ -344,19 +350,17 @@ class DriftMonitor:
         if settings.use_dip and dynamics_ok and acc is not None:
             ax, ay, az = np.asarray(acc, dtype=float).tolist()
             if math.isfinite(ax) and math.isfinite(ay) and math.isfinite(az):
-                dip_res = self.dip.residual(t, _dip(hx, hy, hz, h_norm, ax, ay, az), nominal)
-                theta = self.dip.threshold
-                if theta is not None and math.isfinite(dip_res):
-                    x = max(x, abs(dip_res) / theta)
+                dip_res, dev = self.dip.deviation(t, _dip(hx, hy, hz, h_norm, ax, ay, az), nominal)
+                if dev > x:  # max(x, dev), no change when dev is nan
+                    x = dev
         if self.heading_enabled and settings.use_heading and quat_nb is not None:
             qw, qx, qy, qz = np.asarray(quat_nb, dtype=float).tolist()
             if math.isfinite(qw) and math.isfinite(qx) and math.isfinite(qy) and math.isfinite(qz):
                 hn_x, hn_y = _horizontal(qw, qx, qy, qz, hx, hy, hz)
                 if math.hypot(hn_x, hn_y) > 0.05 * strength:
-                    heading_res = self.heading.residual(t, math.atan2(hn_y, hn_x), nominal)
-                    theta = self.heading.threshold
-                    if theta is not None and math.isfinite(heading_res):
-                        x = max(x, abs(heading_res) / theta)
+                    heading_res, dev = self.heading.deviation(t, math.atan2(hn_y, hn_x), nominal)
+                    if dev > x:
+                        x = dev
         n_level = self._level.push(t, x)
         self._short.push(t, x)
         self.short_level = short = self._short.median()

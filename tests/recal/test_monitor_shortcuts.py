@@ -8,7 +8,9 @@ shortcut is that nothing changes, not that it is close.
 
 from __future__ import annotations
 
+import copy
 import math
+import pickle
 
 import numpy as np
 import pytest
@@ -53,6 +55,9 @@ def test_one_sample_apply_is_calibration_apply_bit_for_bit() -> None:
             assert fast(raw).tobytes() == cal.apply(raw).tobytes()
         several = rng.normal(0.0, 60.0, (4, 3))  # not one sample: goes through apply itself
         assert fast(several).tobytes() == cal.apply(several).tobytes()
+        raw = rng.normal(0.0, 60.0, 3)  # a copied monitor (Recalibrator.copy, pickled state) keeps the same numbers
+        for other in (copy.deepcopy(fast), pickle.loads(pickle.dumps(fast))):
+            assert other(raw).tobytes() == cal.apply(raw).tobytes()
 
 
 def test_one_sample_apply_uses_apply_of_any_other_calibration() -> None:
