@@ -29,8 +29,9 @@ try:  # numpy's own inverse gufunc (what ``np.linalg.inv`` calls) without its pe
     from numpy.linalg import _umath_linalg
 
     def _inv(a: FloatArray) -> FloatArray:
-        """``np.linalg.inv`` of a symmetric positive definite innovation covariance (same LAPACK routine)."""
-        return _umath_linalg.inv(a, signature="d->d")  # type: ignore[no-any-return]
+        """``np.linalg.inv`` of a symmetric positive definite innovation covariance (same LAPACK routine; ``a`` is
+        float64, so the ufunc's own type resolution picks the ``d->d`` loop that ``np.linalg.inv`` asks for)."""
+        return _umath_linalg.inv(a)  # type: ignore[no-any-return]
 
 except (ImportError, AttributeError):  # pragma: no cover - another numpy layout
     _inv = np.linalg.inv
@@ -54,6 +55,17 @@ class ErrorStateEKF(ExtendedKalmanFilter):  # type: ignore[misc]
         """``Q = diag(q_att I₃, q_bias I₃, q_acc I₂)``, written into filterpy's ``Q`` in place."""
         self._diag_q[:] = (q_att, q_att, q_att, q_bias, q_bias, q_bias, q_acc, q_acc)
         self.Q = self._q
+
+    def set_bias_coupling(
+        self, g00: float, g01: float, g02: float, g10: float, g11: float, g12: float, g20: float, g21: float, g22: float
+    ) -> None:
+        """The attitude / gyro-bias block of ``F = [[I, −G, 0], [0, I, 0], [0, 0, I]]``: ``F[0:3, 3:6] = −G`` for
+        ``G`` (3×3, row-major, s) given element by element, written into filterpy's ``F`` in place (nine item writes
+        cost less than converting a nested list)."""
+        f = self.F
+        f[0, 3], f[0, 4], f[0, 5] = -g00, -g01, -g02
+        f[1, 3], f[1, 4], f[1, 5] = -g10, -g11, -g12
+        f[2, 3], f[2, 4], f[2, 5] = -g20, -g21, -g22
 
     def update_linear(self, innovation: FloatArray, h: FloatArray, r: FloatArray) -> None:
         """The standard EKF update of a linearised measurement given as its innovation ``z − h(x̂)``.
@@ -160,8 +172,9 @@ def qnormalize(q: Quat) -> Quat:
 def rotmat(q: Quat) -> tuple[float, float, float, float, float, float, float, float, float]:
     """Row-major rotation matrix of a unit quaternion (body → world)."""
     w, x, y, z = q
+    # (float constants: the same numbers as with ints, but no int → float conversion per operation)
     return (
-        1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y),
-        2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x),
-        2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y),
+        1.0 - 2.0 * (y * y + z * z), 2.0 * (x * y - w * z), 2.0 * (x * z + w * y),
+        2.0 * (x * y + w * z), 1.0 - 2.0 * (x * x + z * z), 2.0 * (y * z - w * x),
+        2.0 * (x * z - w * y), 2.0 * (y * z + w * x), 1.0 - 2.0 * (x * x + y * y),
     )  # fmt: skip

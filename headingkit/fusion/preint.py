@@ -127,12 +127,22 @@ def _chain_grid(
     increments: FloatArray, row: np.ndarray, pos: np.ndarray, n_rows: int, width: int, carried: FloatArray
 ) -> tuple[FloatArray, FloatArray]:
     """Prefixes ``P_k`` (n, 4) and each row's last prefix (n_rows, 4): a (row, slot) grid chained slot by slot,
-    padding slots are exact identities."""
+    padding slots are exact identities.
+
+    Each step is :func:`qmul_v`'s gathered form ``P_m,c = Σ_t s_ct P_m−1,t Q_m,π(c,t)`` (summed left to right)
+    with the increments' side ``s_ct Q_m,π(c,t)`` gathered and signed once for the whole grid: the sign is ±1, so
+    ``P (s Q)`` is exactly ``(P Q) s`` (increments and carried prefix are finite), and a step costs one product and
+    three sums.
+    """
     grid_q = np.tile(IDENTITY, (n_rows, width, 1))
     grid_q[0, 0] = carried
     grid_q[row, pos] = increments
+    signed = grid_q[..., _QM_Q] * _QM_SIGN  # (n_rows, width, 4 [c], 4 [t])
+    prev = grid_q[:, 0]
     for m in range(1, width):
-        grid_q[:, m] = qmul_v(grid_q[:, m - 1], grid_q[:, m])
+        t = prev[:, None, :] * signed[:, m]
+        prev = ((t[..., 0] + t[..., 1]) + t[..., 2]) + t[..., 3]
+        grid_q[:, m] = prev
     return grid_q[row, pos], grid_q[:, -1].copy()
 
 

@@ -39,7 +39,8 @@ _H_ACC = np.array([[1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0], [0.0, 1.0, 0.0, 0.0
 _H_REST = np.array([[0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0], [0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0],
                     [0.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0]])  # fmt: skip
 _H_ACC_REST = np.vstack([_H_ACC, _H_REST])
-for _h in (_H_ACC, _H_REST, _H_ACC_REST):
+_H_HEADING = np.array([[0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0]])  # −tan I goes into column 0 (a copy)
+for _h in (_H_ACC, _H_REST, _H_ACC_REST, _H_HEADING):
     _h.flags.writeable = False
 _TWO_PI = 2.0 * math.pi
 _GYR0 = pi.GYR.start
@@ -189,24 +190,27 @@ def update_block(
     ``kf.P``, ``acc_lp`` (the world-frame low-passed specific force and bias Jacobian ``J`` (3×2, row-major),
     9 values, empty before the first use) and ``acc_bias`` (the horizontal body accelerometer bias, m/s², (2,)) are
     updated in place (``kf.x`` is zero before and after).
+
+    This runs once per filter epoch, so the scalar parts are written out on named floats (no per-element loops,
+    comprehensions or nested lists); every sum keeps the order of the formula it implements.
     """
     # ---- nominal propagation: q_end = Exp(−R_s A b) ⊗ q_s ⊗ P
     rs = rotmat(q)
     r0, r1, r2, r3, r4, r5, r6, r7, r8 = rs
     a0, a1, a2, a3, a4, a5, a6, a7, a8 = sums[pi.A_MAT]
-    g0 = [r0 * a0 + r1 * a3 + r2 * a6, r0 * a1 + r1 * a4 + r2 * a7, r0 * a2 + r1 * a5 + r2 * a8]
-    g1 = [r3 * a0 + r4 * a3 + r5 * a6, r3 * a1 + r4 * a4 + r5 * a7, r3 * a2 + r4 * a5 + r5 * a8]
-    g2 = [r6 * a0 + r7 * a3 + r8 * a6, r6 * a1 + r7 * a4 + r8 * a7, r6 * a2 + r7 * a5 + r8 * a8]
-    g = [g0, g1, g2]  # G = R_s A (row-major rows)
+    # G = R_s A, G_ij = (R_i0 A_0j + R_i1 A_1j) + R_i2 A_2j
+    g00, g01, g02 = r0 * a0 + r1 * a3 + r2 * a6, r0 * a1 + r1 * a4 + r2 * a7, r0 * a2 + r1 * a5 + r2 * a8
+    g10, g11, g12 = r3 * a0 + r4 * a3 + r5 * a6, r3 * a1 + r4 * a4 + r5 * a7, r3 * a2 + r4 * a5 + r5 * a8
+    g20, g21, g22 = r6 * a0 + r7 * a3 + r8 * a6, r6 * a1 + r7 * a4 + r8 * a7, r6 * a2 + r7 * a5 + r8 * a8
     bx, by, bz = bias
-    gb0 = g0[0] * bx + g0[1] * by + g0[2] * bz
-    gb1 = g1[0] * bx + g1[1] * by + g1[2] * bz
-    gb2 = g2[0] * bx + g2[1] * by + g2[2] * bz
+    gb0 = g00 * bx + g01 * by + g02 * bz
+    gb1 = g10 * bx + g11 * by + g12 * bz
+    gb2 = g20 * bx + g21 * by + g22 * bz
     q_end = qnormalize(qmul(qexp(-gb0, -gb1, -gb2), qmul(q, prefix)))
 
     # ---- covariance predict (filterpy): F = [[I, −G], [0, I]]
     t_int, gap = sums[pi.DT], sums[pi.GAP]
-    kf.F[0:3, 3:6] = [[-g0[0], -g0[1], -g0[2]], [-g1[0], -g1[1], -g1[2]], [-g2[0], -g2[1], -g2[2]]]
+    kf.set_bias_coupling(g00, g01, g02, g10, g11, g12, g20, g21, g22)
     q_att = c.gyro_var * t_int + c.scale_var * sums[pi.W2DT] + c.gap_var_rate * gap * gap
     q_bias = c.bias_walk_var * (t_int + gap)
     q_acc = c.acc_bias_walk_var * (t_int + gap) if c.acc_bias_var > 0.0 else 0.0
@@ -224,7 +228,8 @@ def update_block(
     block_rest = False
     if n_g >= 3 and n_a >= 3:
         var_w = sums[pi.GYR_NORM2] / n_g - (wx * wx + wy * wy + wz * wz)
-        ab = [v / n_a for v in sums[pi.ACC_BODY]]
+        s0, s1, s2 = sums[pi.ACC_BODY]
+        ab = [s0 / n_a, s1 / n_a, s2 / n_a]
         var_a = sums[pi.ACC_NORM2] / n_a - (ab[0] ** 2 + ab[1] ** 2 + ab[2] ** 2)
         # The mean rate at rest is the bias: allow for its uncertainty (3σ of the largest bias variance).
         p = kf.P
@@ -244,71 +249,72 @@ def update_block(
     rest_time = rest_time + t_int if block_rest else 0.0
     at_rest = block_rest and rest_time >= c.rest_min
 
-    rows: list[list[float]] | None = []  # None: the constant acc rows _H_ACC
+    h_acc: FloatArray | None = None  # accelerometer rows of H (None: none accepted)
     z: list[float] = []
     r_diag: list[float] = []
     acc_rejected = True
     acc_innov = (math.nan, math.nan)
     compensated = False
     if n_a > 0:
-        la = [v / n_a for v in sums[pi.ACC_LOCAL]]
+        s0, s1, s2 = sums[pi.ACC_LOCAL]
+        la0, la1, la2 = s0 / n_a, s1 / n_a, s2 / n_a
         if n_v > 0.0:
             # Speed compensation: the centripetal part used the raw rate, so add back v·[0, b_z, −b_y] ...
-            vr = sums[pi.SPEED_ROT]
+            _, v01, v02, _, v11, v12, _, v21, v22 = sums[pi.SPEED_ROT]
             sb1, sb2 = bz / n_a, -by / n_a
-            la = [la[i] + vr[3 * i + 1] * sb1 + vr[3 * i + 2] * sb2 for i in range(3)]
+            la0, la1, la2 = la0 + v01 * sb1 + v02 * sb2, la1 + v11 * sb1 + v12 * sb2, la2 + v21 * sb1 + v22 * sb2
             # ... and remove the longitudinal acceleration v̇ along the forward axis, from block-mean speeds.
             if not math.isnan(ref.speed_prev) and gap == 0.0 and t_int > 0.0:
                 v_dot = (v_mean - ref.speed_prev) / (0.5 * (ref.speed_prev_dt + t_int))
-                fwd = sums[pi.FWD_ROT]
-                la = [la[i] - v_dot * fwd[i] / n_a for i in range(3)]
+                e0, e1, e2 = sums[pi.FWD_ROT]
+                la0, la1, la2 = la0 - v_dot * e0 / n_a, la1 - v_dot * e1 / n_a, la2 - v_dot * e2 / n_a
                 compensated = n_v == n_a  # every sample's vehicle acceleration removed
             ref.speed_prev, ref.speed_prev_dt = v_mean, t_int
         else:
             ref.speed_prev = math.nan
-        fx = rs[0] * la[0] + rs[1] * la[1] + rs[2] * la[2]
-        fy = rs[3] * la[0] + rs[4] * la[1] + rs[5] * la[2]
-        fz = rs[6] * la[0] + rs[7] * la[1] + rs[8] * la[2]
+        fx = r0 * la0 + r1 * la1 + r2 * la2
+        fy = r3 * la0 + r4 * la1 + r5 * la2
+        fz = r6 * la0 + r7 * la1 + r8 * la2
         # World image of the body x, y axes over the block, J = R_s A / T; remove the estimated bias J â.
-        inv_t = 1.0 / t_int if t_int > 0.0 else 0.0
-        jac = [g[0][0] * inv_t, g[0][1] * inv_t, g[1][0] * inv_t, g[1][1] * inv_t, g[2][0] * inv_t, g[2][1] * inv_t]
         if t_int <= 0.0:
-            jac = [rs[0], rs[1], rs[3], rs[4], rs[6], rs[7]]
+            j0, j1, j2, j3, j4, j5 = r0, r1, r3, r4, r6, r7
+        else:  # (a NaN time gives G · 0)
+            inv_t = 1.0 / t_int if t_int > 0.0 else 0.0
+            j0, j1, j2, j3, j4, j5 = g00 * inv_t, g01 * inv_t, g10 * inv_t, g11 * inv_t, g20 * inv_t, g21 * inv_t
         ax_b, ay_b = acc_bias
-        fx -= jac[0] * ax_b + jac[1] * ay_b
-        fy -= jac[2] * ax_b + jac[3] * ay_b
-        fz -= jac[4] * ax_b + jac[5] * ay_b
+        fx -= j0 * ax_b + j1 * ay_b
+        fy -= j2 * ax_b + j3 * ay_b
+        fz -= j4 * ax_b + j5 * ay_b
         # Low-pass in the world frame: linear accelerations (derivative of a bounded velocity) average out.
         if not acc_lp:
-            acc_lp += [fx, fy, fz, *jac]
+            acc_lp += [fx, fy, fz, j0, j1, j2, j3, j4, j5]
         else:
             # At rest there is no linear acceleration to average out: use the block itself (no low-pass lag).
             tau = c.acc_speed_tau if compensated else c.acc_tau
             alpha = min(1.0, t_int / tau) if tau > 0.0 and not at_rest else 1.0
-            for i, v in enumerate((fx, fy, fz, *jac)):
-                acc_lp[i] += alpha * (v - acc_lp[i])
+            l0, l1, l2, l3, l4, l5, l6, l7, l8 = acc_lp
+            acc_lp[:] = (
+                l0 + alpha * (fx - l0), l1 + alpha * (fy - l1), l2 + alpha * (fz - l2),
+                l3 + alpha * (j0 - l3), l4 + alpha * (j1 - l4), l5 + alpha * (j2 - l5),
+                l6 + alpha * (j3 - l6), l7 + alpha * (j4 - l7), l8 + alpha * (j5 - l8),
+            )  # fmt: skip
         lx, ly, lz = acc_lp[0], acc_lp[1], acc_lp[2]
         fn = math.sqrt(lx * lx + ly * ly + lz * lz)
         dev = abs(fn - STANDARD_GRAVITY)
         if fn > 0.0 and lz < 0.0:
             acc_innov = (-ly / fn, lx / fn)
             learn_bias = compensated and c.acc_bias_var > 0.0
-            if learn_bias:
-                jl = acc_lp
-                acc_rows = [[1.0, 0.0, 0.0, 0.0, 0.0, 0.0, -jl[5] / fn, -jl[6] / fn],
-                            [0.0, 1.0, 0.0, 0.0, 0.0, 0.0, jl[3] / fn, jl[4] / fn]]  # fmt: skip
-            else:
-                acc_rows = None
             if dev <= c.acc_gate and rate <= c.manoeuvre:
                 base = c.acc_rest_var if at_rest else (c.acc_speed_var if compensated else c.acc_var)
                 var = base * (1.0 + (dev / c.acc_scale) ** 2)
                 p = kf.P
                 gv = c.acc_gate_var
                 if learn_bias:
-                    h2 = np.array(acc_rows)
+                    h2 = _acc_bias_rows(acc_lp, fn)
                     s2 = h2 @ p @ h2.T
                     s00, s01, s11 = s2[0, 0] + gv, s2[0, 1], s2[1, 1] + gv
                 else:
+                    h2 = _H_ACC
                     s00, s01, s11 = p[0, 0] + gv, p[0, 1], p[1, 1] + gv
                 det = s00 * s11 - s01 * s01
                 y0, y1 = acc_innov
@@ -331,7 +337,7 @@ def update_block(
                         ref.acc_chi2_time, accept = 0.0, True
                 if accept:
                     acc_rejected = False
-                    rows = acc_rows
+                    h_acc = h2
                     z += [y0, y1]
                     r_diag += [var, var]
     if at_rest:
@@ -341,15 +347,16 @@ def update_block(
     if z:
         # Without the vehicle acceleration removed the accelerometer bias is not learned (its gain is held at 0).
         frozen = _FROZEN_ACC_BIAS if not compensated and c.acc_bias_var > 0.0 else _NOTHING
-        kf.update_constrained(np.array(z), _measurement_rows(rows, at_rest), np.diag(r_diag), frozen)
+        kf.update_constrained(np.array(z), _measurement_rows(h_acc, at_rest), _diag(r_diag), frozen)
 
     # ---- magnetometer: gates on |B| and dip, χ² gate, heading-only update
     mag_rejected, mag_innov, mag_norm, mag_dip = True, math.nan, math.nan, math.nan
     if n_m > 0 and sums[pi.MAG_HINT] == 0.0 and not force_mag_rejected:
-        lm = [v / n_m for v in sums[pi.MAG_LOCAL]]
-        mx = rs[0] * lm[0] + rs[1] * lm[1] + rs[2] * lm[2]
-        my = rs[3] * lm[0] + rs[4] * lm[1] + rs[5] * lm[2]
-        mz = rs[6] * lm[0] + rs[7] * lm[1] + rs[8] * lm[2]
+        s0, s1, s2 = sums[pi.MAG_LOCAL]
+        lm0, lm1, lm2 = s0 / n_m, s1 / n_m, s2 / n_m
+        mx = r0 * lm0 + r1 * lm1 + r2 * lm2
+        my = r3 * lm0 + r4 * lm1 + r5 * lm2
+        mz = r6 * lm0 + r7 * lm1 + r8 * lm2
         mag_norm = sums[pi.MAG_NORM] / n_m
         h = math.hypot(mx, my)
         mag_dip = math.atan2(mz, h)
@@ -382,7 +389,8 @@ def update_block(
                     ref.chi2_time, accept = 0.0, True
             if accept:
                 mag_rejected = False
-                h_row = np.array([[-tan_i, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0]])
+                h_row = _H_HEADING.copy()  # [−tan I, 0, 1, 0, 0, 0, 0, 0]
+                h_row[0, 0] = -tan_i
                 kf.update_scalar(mag_innov, h_row, var, _FROZEN_TILT)
                 alpha = min(1.0, t_int / c.ref_tau)
                 ref.norm += alpha * (mag_norm - ref.norm)
@@ -405,14 +413,16 @@ def update_block(
             acc_lp[1] -= acc_lp[5] * da_x + acc_lp[6] * da_y
             acc_lp[2] -= acc_lp[7] * da_x + acc_lp[8] * da_y
     if acc_lp and (x0 or x1 or x2):
-        # The low-passed vectors were expressed with the old attitude: they move with the correction.
-        rc = rotmat(dq)
-        for k in (0, 3, 4):  # the force and the two columns of J (row-major 3×2: stride 2)
-            step = 1 if k == 0 else 2
-            lx, ly, lz = acc_lp[k], acc_lp[k + step], acc_lp[k + 2 * step]
-            acc_lp[k] = rc[0] * lx + rc[1] * ly + rc[2] * lz
-            acc_lp[k + step] = rc[3] * lx + rc[4] * ly + rc[5] * lz
-            acc_lp[k + 2 * step] = rc[6] * lx + rc[7] * ly + rc[8] * lz
+        # The low-passed vectors were expressed with the old attitude: they move with the correction. They are the
+        # force (elements 0, 1, 2) and the two columns of J (row-major 3×2: elements 3, 5, 7 and 4, 6, 8).
+        c0, c1, c2, c3, c4, c5, c6, c7, c8 = rotmat(dq)
+        f0, f1, f2, k0, k1, k2, k3, k4, k5 = acc_lp
+        acc_lp[:] = (
+            c0 * f0 + c1 * f1 + c2 * f2, c3 * f0 + c4 * f1 + c5 * f2, c6 * f0 + c7 * f1 + c8 * f2,
+            c0 * k0 + c1 * k2 + c2 * k4, c0 * k1 + c1 * k3 + c2 * k5,
+            c3 * k0 + c4 * k2 + c5 * k4, c3 * k1 + c4 * k3 + c5 * k5,
+            c6 * k0 + c7 * k2 + c8 * k4, c6 * k1 + c7 * k3 + c8 * k5,
+        )  # fmt: skip
     x[:] = 0.0
     p = kf.P
     kf.P = 0.5 * (p + p.T)
@@ -420,14 +430,32 @@ def update_block(
     return q_new, bias, rest_time, outcome
 
 
-def _measurement_rows(rows: list[list[float]] | None, at_rest: bool) -> FloatArray:
-    """H of the accelerometer / rest update: ``rows`` are the accelerometer rows (None: the constant ones, []: no
-    accelerometer rows), followed by the three rest rows when ``at_rest``."""
-    if rows is None:
-        return _H_ACC_REST if at_rest else _H_ACC
-    if not rows:
+def _acc_bias_rows(acc_lp: list[float], fn: float) -> FloatArray:
+    """The inclination rows of H with their accelerometer-bias columns, ``[I₂ 0 | [−J_E; J_N] / |f|]`` (2, 8), from
+    the low-passed ``J`` (``acc_lp[3:9]``, row-major 3×2) and ``|f|``: the constant rows with four entries set."""
+    h = _H_ACC.copy()
+    h[0, 6], h[0, 7] = -acc_lp[5] / fn, -acc_lp[6] / fn
+    h[1, 6], h[1, 7] = acc_lp[3] / fn, acc_lp[4] / fn
+    return h
+
+
+def _measurement_rows(h_acc: FloatArray | None, at_rest: bool) -> FloatArray:
+    """H of the accelerometer / rest update: the accepted accelerometer rows ``h_acc`` (None: none), followed by the
+    three rest rows when ``at_rest``."""
+    if h_acc is None:
         return _H_REST
-    return np.vstack([np.array(rows), _H_REST]) if at_rest else np.array(rows)
+    if not at_rest:
+        return h_acc
+    return _H_ACC_REST if h_acc is _H_ACC else np.vstack([h_acc, _H_REST])
+
+
+def _diag(values: list[float]) -> FloatArray:
+    """``np.diag(values)`` (a fresh square matrix, zeros off the diagonal) without its generic machinery."""
+    n = len(values)
+    out = np.zeros((n, n))
+    for i, v in enumerate(values):
+        out[i, i] = v
+    return out
 
 
 def _track_candidate(ref: UpdateMemory, c: Coefficients, norm: float, dip: float, t_int: float) -> None:

@@ -207,3 +207,78 @@ def test_held_outputs_are_every_field_not_listed_as_not_held(short_drive: Simula
     res = filt.process(d.t[50:53], np.full((3, 3), np.nan), d.acc[50:53], d.mag[50:53])  # skipped: held
     assert res.skipped.all() and np.array_equal(res.quat, np.repeat(held["quat"][None], 3, axis=0))
     assert res.mag_rejected.dtype == bool and res.at_rest.dtype == bool
+
+
+# ------------------------------------------------------------------ the per-epoch update against its plain form
+def _filter_run(
+    drive: SimulatedDrive, settings: FusionSettings, *, speed: bool, dirty: bool, calibrated: bool = True
+) -> list[HeadingResult]:
+    t, gyr, acc, mag = drive.t.copy(), drive.gyr.copy(), drive.acc.copy(), drive.mag.copy()
+    v = drive.speed_mps.copy()
+    hint = np.zeros(t.size, bool)
+    if dirty:
+        rng = np.random.default_rng(100)
+        k = t.size // 3
+        t[k:] += 20.0  # gaps longer than max_gap_s (the attitude variance capped at π²) ...
+        t[k + 1 :] += 20.0  # ... and a block of a single gap sample (no integrated time)
+        t[t.size // 2 + 5] = t[t.size // 2 + 4]  # dt = 0
+        gyr[rng.integers(0, t.size, 10), 1] = np.nan
+        acc[rng.integers(0, t.size, 30), 0] = np.nan
+        v[rng.integers(0, t.size, 300)] = np.nan  # partly known speed: blocks not fully compensated
+        hint[t.size // 4 : t.size // 4 + 400] = True
+    filt = HeadingFilter(settings, calibration=drive.calibration_truth() if calibrated else None)
+    parts = []
+    for i in range(0, t.size, 500):
+        if dirty and calibrated and i == 2000:
+            filt.set_calibration(drive.calibration_truth())  # re-acquire the heading from the next field
+        sl = slice(i, i + 500)
+        parts.append(filt.process(t[sl], gyr[sl], acc[sl], mag[sl], mag_rejected_hint=hint[sl],
+                                  speed_mps=v[sl] if speed else None))  # fmt: skip
+    return parts
+
+
+_UPDATE_CASES = {
+    "defaults+speed": ({}, True, False),
+    "defaults": ({}, False, False),
+    "dirty+speed": ({}, True, True),
+    "raw-field+no-new-field": ({"mag_new_field_s": 0.0}, True, False),  # reference |B| learned from the data
+    "no-acc-bias+block-gate": ({"acc_bias_sigma_mps2": 0.0, "acc_gate_block": True}, True, True),
+    "tight-gates+timeouts": (
+        {"acc_chi2_gate": 0.05, "acc_chi2_timeout_s": 0.3, "mag_chi2_gate": 0.05, "mag_chi2_timeout_s": 0.3,
+         "mag_norm_gate": 0.02, "mag_new_field_s": 0.5, "acc_lowpass_s": 0.0, "manoeuvre_rate_dps": 20.0},
+        True, True,
+    ),
+}  # fmt: skip
+
+
+@pytest.mark.parametrize("case", sorted(_UPDATE_CASES))
+def test_update_block_equals_its_plain_form(
+    case: str, short_drive: SimulatedDrive, disturbance_drive: SimulatedDrive, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """update_block (written-out scalars, reused H rows) against the plain form it replaced (reference_update.py),
+    through the whole filter, on clean and dirty data and settings that reach the gates' rarer branches."""
+    from reference_update import reference_update_block
+
+    import headingkit.fusion.filter as filter_module
+
+    overrides, speed, dirty = _UPDATE_CASES[case]
+    settings = FusionSettings(**overrides)
+    drive = disturbance_drive.slice(11000, 17000) if "tight" in case else short_drive  # 55–85 s: the bridge
+    calibrated = "raw" not in case
+    fast = _filter_run(drive, settings, speed=speed, dirty=dirty, calibrated=calibrated)
+    monkeypatch.setattr(filter_module, "update_block", reference_update_block)
+    plain = _filter_run(drive, settings, speed=speed, dirty=dirty, calibrated=calibrated)
+    names = [f for f in HeadingResult.__dataclass_fields__ if f != "final_state"]
+    for got, want in zip(fast, plain, strict=True):
+        for k in names:
+            assert np.array_equal(getattr(got, k), getattr(want, k), equal_nan=True), (case, k)
+
+
+def test_inverse_without_errstate_equals_numpy_inv() -> None:
+    from headingkit.fusion.ekf import _inv
+
+    rng = np.random.default_rng(110)
+    for n in (1, 2, 3, 5):
+        a = rng.normal(size=(n, n))
+        s = a @ a.T + n * np.eye(n)
+        assert np.array_equal(_inv(s), np.linalg.inv(s))
