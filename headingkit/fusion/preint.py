@@ -119,7 +119,7 @@ def norm3_v(v: FloatArray) -> FloatArray:
 
 # The two forms of the prefix chain give the same numbers (the same products and sums per sample); the scalar one
 # (one Python product per sample) is cheaper than the grid (one numpy product per block slot) for few samples.
-_CHAIN_SCALAR_PER_SLOT = 12
+_CHAIN_SCALAR_PER_SLOT = 10
 _STACKED_MAX = 256  # up to this many samples the feature norms and rotations are done stacked (fewer numpy calls)
 
 
@@ -129,21 +129,27 @@ def _chain_grid(
     """Prefixes ``P_k`` (n, 4) and each row's last prefix (n_rows, 4): a (row, slot) grid chained slot by slot,
     padding slots are exact identities.
 
-    Each step is :func:`qmul_v`'s gathered form ``P_m,c = Σ_t s_ct P_m−1,t Q_m,π(c,t)`` (summed left to right)
+    Each step is :func:`qmul_v`'s gathered form ``P_m,c = Σ_t P_m−1,t · s_ct Q_m,π(c,t)`` (summed left to right)
     with the increments' side ``s_ct Q_m,π(c,t)`` gathered and signed once for the whole grid: the sign is ±1, so
-    ``P (s Q)`` is exactly ``(P Q) s`` (increments and carried prefix are finite), and a step costs one product and
-    three sums.
+    ``P (s Q)`` is exactly ``(P Q) s`` (increments and carried prefix are finite). The grid is laid out slot-major
+    with the term index ``t`` outermost, so a step is one product and three sums over contiguous buffers.
     """
     grid_q = np.tile(IDENTITY, (n_rows, width, 1))
     grid_q[0, 0] = carried
     grid_q[row, pos] = increments
     signed = grid_q[..., _QM_Q] * _QM_SIGN  # (n_rows, width, 4 [c], 4 [t])
-    prev = grid_q[:, 0]
+    signed = np.ascontiguousarray(signed.transpose(1, 3, 0, 2))  # (width, 4 [t], n_rows, 4 [c])
+    chain = np.empty((width, n_rows, 4))
+    chain[0] = grid_q[:, 0]
+    terms = np.empty((4, n_rows, 4))  # terms[t, r, c] = P_r,t · s_ct Q_r,π(c,t)
     for m in range(1, width):
-        t = prev[:, None, :] * signed[:, m]
-        prev = ((t[..., 0] + t[..., 1]) + t[..., 2]) + t[..., 3]
-        grid_q[:, m] = prev
-    return grid_q[row, pos], grid_q[:, -1].copy()
+        np.multiply(chain[m - 1].T[:, :, None], signed[m], out=terms)
+        out = chain[m]
+        np.add(terms[0], terms[1], out=out)
+        out += terms[2]
+        out += terms[3]
+    by_row = chain.transpose(1, 0, 2)
+    return by_row[row, pos], by_row[:, -1].copy()
 
 
 def _chain_scalar(
@@ -325,7 +331,13 @@ def preintegrate(
     grid_x = np.zeros((n_rows, width, N_FEATURES))
     grid_x[0, 0] = carry.sums
     grid_x[row, pos] = x
-    grid_x = grid_x.cumsum(axis=1)  # sequential along the block: same order as one-by-one
+    # Cumulative sums along each block, slot by slot in sample order (what cumsum(axis=1) does, as one contiguous
+    # add per slot instead of numpy's short strided accumulations: the same additions in the same order).
+    prev = grid_x[:, 0]
+    for m in range(1, width):
+        cur = grid_x[:, m]
+        cur += prev
+        prev = cur
 
     result = Preintegrated(
         row=row,

@@ -425,7 +425,9 @@ def update_block(
         )  # fmt: skip
     x[:] = 0.0
     p = kf.P
-    kf.P = 0.5 * (p + p.T)
+    sym = p + p.T
+    sym *= 0.5  # P = ½ (P + Pᵀ), the halving in place
+    kf.P = sym
     outcome = BlockOutcome(mag_rejected, acc_rejected, at_rest, acc_innov, mag_innov, mag_norm, mag_dip)
     return q_new, bias, rest_time, outcome
 
