@@ -19,6 +19,7 @@ may not touch chosen states (the heading-only magnetometer update never changes 
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 from filterpy.kalman import ExtendedKalmanFilter
@@ -55,6 +56,18 @@ class ErrorStateEKF(ExtendedKalmanFilter):  # type: ignore[misc]
         """``Q = diag(q_att I₃, q_bias I₃, q_acc I₂)``, written into filterpy's ``Q`` in place."""
         self._diag_q[:] = (q_att, q_att, q_att, q_bias, q_bias, q_bias, q_acc, q_acc)
         self.Q = self._q
+
+    def predict_x(self, u: Any = 0) -> None:
+        """filterpy's state predict ``x⁻ = F x + B u``, the hook its ``predict()`` calls before the covariance predict.
+
+        This filter has no control input (``B = 0``, ``u = 0``), so ``B u`` is an integer 0 and the sum is
+        ``F x + 0.0``: the same numbers (the same ``dot``, and adding the integer 0 adds 0.0), without a numpy dot of
+        two Python ints and the promotion of its integer result. A control input, if ever given, takes filterpy's way.
+        """
+        if type(self.B) is int and self.B == 0 and type(u) is int and u == 0:
+            self.x = np.dot(self.F, self.x) + 0.0
+        else:
+            super().predict_x(u)
 
     def set_bias_coupling(
         self, g00: float, g01: float, g02: float, g10: float, g11: float, g12: float, g20: float, g21: float, g22: float

@@ -282,3 +282,26 @@ def test_inverse_without_errstate_equals_numpy_inv() -> None:
         a = rng.normal(size=(n, n))
         s = a @ a.T + n * np.eye(n)
         assert np.array_equal(_inv(s), np.linalg.inv(s))
+
+
+def test_predict_x_without_control_equals_filterpys() -> None:
+    """ErrorStateEKF.predict_x (no control input: F x + 0.0) against filterpy's F x + B u with B = 0, u = 0, also
+    for −0, NaN and inf entries (the integer 0 is added as 0.0 either way)."""
+    from filterpy.kalman import ExtendedKalmanFilter
+
+    from headingkit.fusion.ekf import ErrorStateEKF
+
+    rng = np.random.default_rng(120)
+    for trial in range(20):
+        f = np.eye(8)
+        f[0:3, 3:6] = rng.normal(size=(3, 3))
+        x = np.zeros(8) if trial % 2 else rng.normal(size=8)
+        if trial % 5 == 0:
+            x[1], f[2, 3], f[4, 4] = -0.0, np.nan, np.inf
+        ours, theirs = ErrorStateEKF(), ErrorStateEKF()
+        for kf in (ours, theirs):
+            kf.F, kf.x = f.copy(), x.copy()
+        with np.errstate(invalid="ignore"):  # inf · 0 in the dot (both ways)
+            ours.predict_x()
+            ExtendedKalmanFilter.predict_x(theirs)
+        assert ours.x.tobytes() == theirs.x.tobytes()
