@@ -15,6 +15,7 @@ from __future__ import annotations
 import io
 import os
 import struct
+import threading
 import zlib
 from collections.abc import Iterator
 from dataclasses import dataclass, field
@@ -184,14 +185,20 @@ def _open(path: Path) -> tuple[BinaryIO, int]:
     return f, size
 
 
+_per_thread = threading.local()  # one reusable zstd decompressor per thread (making one costs ≈ 18 µs)
+
+
 def _decompress(compression: str, data: bytes | memoryview, size: int) -> bytes:
     if compression == "":
         return bytes(data)
     if compression == "zstd":
         import zstandard
 
+        decompressor = getattr(_per_thread, "zstd", None)
+        if decompressor is None:
+            decompressor = _per_thread.zstd = zstandard.ZstdDecompressor()
         try:
-            return zstandard.ZstdDecompressor().decompress(data, max_output_size=size)
+            return decompressor.decompress(data, max_output_size=size)  # type: ignore[no-any-return]
         except zstandard.ZstdError as err:
             raise _Corrupt(f"zstd data does not decompress ({err})") from err
     if compression == "lz4":
@@ -339,7 +346,8 @@ def _walk_offsets(records: bytes, channels: set[int]) -> dict[int, tuple[np.ndar
 
 
 def _payloads(buf: np.ndarray, offsets: np.ndarray, channel_id: int, size: int) -> np.ndarray:
-    """(N, size) payload bytes of the message records starting at ``offsets``, after checking their heads."""
+    """(N, size) payload bytes of the message records starting at ``offsets``, after checking their heads (a view
+    into ``buf`` when the records are back to back: callers concatenate the pieces anyway)."""
     n = offsets.shape[0]
     stride = _MESSAGE_HEAD_SIZE + size
     if n == 0:
@@ -352,15 +360,15 @@ def _payloads(buf: np.ndarray, offsets: np.ndarray, channel_id: int, size: int) 
     else:
         records = buf[offsets[:, None] + np.arange(stride)]
     # every record must be a Message of this channel with this channel's payload size
-    expected = _MESSAGE_HEAD.pack(Opcode.MESSAGE, stride - 9, channel_id)
-    heads = records[:, : len(expected)]
-    if not np.array_equal(heads, np.broadcast_to(np.frombuffer(expected, dtype=np.uint8), heads.shape)):
-        bad = np.flatnonzero(np.any(heads != np.frombuffer(expected, dtype=np.uint8), axis=1))[0]
+    expected = np.frombuffer(_MESSAGE_HEAD.pack(Opcode.MESSAGE, stride - 9, channel_id), dtype=np.uint8)
+    heads = records[:, : expected.shape[0]]
+    if not (heads == expected).all():
+        bad = np.flatnonzero(np.any(heads != expected, axis=1))[0]
         op, length, cid = _MESSAGE_HEAD.unpack(heads[bad].tobytes())
         if op != Opcode.MESSAGE or cid != channel_id:
             raise _Corrupt("message index points at other records")
         raise _Corrupt(f"a message of channel {channel_id} has {length - _MSG.size} bytes, its layout {size}")
-    return records[:, _MESSAGE_HEAD_SIZE:].copy()
+    return records[:, _MESSAGE_HEAD_SIZE:]
 
 
 # ----------------------------------------------------------------------------------------------- summary path
