@@ -16,6 +16,7 @@ Throughput is per sample and scales linearly, so ``--minutes 10`` gives the 1-ho
 from __future__ import annotations
 
 import argparse
+import os
 import tempfile
 import time
 from pathlib import Path
@@ -71,6 +72,7 @@ def main() -> None:
         d = Path(tmp)
         t = time.perf_counter()
         files, config = make_log(d / "log", args.minutes)
+        os.sync()  # the log on the disk, as a recorded one is: its write-back must not load the timed runs
         size = sum(p.stat().st_size for p in files) / 1e6
         print(f"log: {args.minutes:g} min at 200 Hz, {size:.0f} MB, made in {time.perf_counter() - t:.1f} s")
         cal = Calibration.load(config.calibration_path)  # type: ignore[attr-defined]
@@ -91,6 +93,7 @@ def main() -> None:
         results = {}
         for parallel, label in ((True, "file half in a worker process"), (False, "all in one process")):
             res = replay(files, config, cal, d / f"replayed-{parallel}.mcap", parallel=parallel)  # type: ignore[arg-type]
+            os.sync()
             results[parallel] = res
             print(f"replay end to end, {label:30s}: {res.wall_s:7.2f} s  {res.samples_per_s:10,.0f} samples/s")
             for k, v in res.time_s.items():

@@ -1,8 +1,9 @@
 """Replay: re-run the whole pipeline on a recorded drive with another calibration, into a new MCAP file.
 
-Raw topics (``/can/rx``, ``/truth/pose``, ``/truth/sensor``) are copied byte for byte in blocks; ``/imu/raw`` and every
-derived topic (``/mag/calibrated``, ``/heading``, ``/ekf/state``, ``/tf``, ``/calibration/*``) are written anew by
-:class:`~headingkit.pipeline.Pipeline` (``persist=False``: the vehicle's calibration file is never touched). The
+Raw topics (``/imu/raw``, ``/can/rx``, ``/truth/pose``, ``/truth/sensor``) of an MCAP drive are copied byte for byte in
+blocks; every derived topic (``/mag/calibrated``, ``/heading``, ``/ekf/state``, ``/tf``, ``/calibration/*``) is
+written anew by :class:`~headingkit.pipeline.Pipeline` (``persist=False``: the vehicle's calibration file is never
+touched). A CAN log's ``/can/rx`` frames are copied and its decoded samples recorded on ``/imu/raw``. The
 output is written under a temporary name next to ``out`` and moved into place when complete; an existing file is
 never overwritten, and an input is never the output.
 
@@ -203,7 +204,7 @@ def _run_mcap(job: _Job, result: ReplayResult, parallel: bool | None) -> list[Pa
     side, result.parallel = open_file_side(job.files, job.out_dir, vehicle=config.name, config=config.to_dict(),
                                            parallel=parallel)  # fmt: skip
     try:
-        pipeline = job.pipeline(RecorderCalls())
+        pipeline = job.pipeline(RecorderCalls(skip_topics=("/imu/raw",)))  # copied from the input instead
         _replay_mcap(side, pipeline, result, job.progress, job.block_samples)
         done = side.close()
     except BaseException:

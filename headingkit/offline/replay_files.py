@@ -52,8 +52,9 @@ __all__ = [
     "usable_cores",
 ]
 
-COPIED_TOPICS = ("/can/rx", "/truth/pose", "/truth/sensor")
-"""Raw topics copied unchanged (``/imu/raw`` is re-written by the pipeline from the same samples)."""
+COPIED_TOPICS = ("/imu/raw", "/can/rx", "/truth/pose", "/truth/sensor")
+"""Raw topics copied unchanged (``/imu/raw`` one message per sample time where input files overlap: the samples the
+pipeline ran on). The pipeline's own ``/imu/raw`` writes are dropped (:class:`RecorderCalls` ``skip_topics``)."""
 
 READ_WINDOW_NS = 60_000_000_000
 """Log time read at once, ns (memory holds two windows of the input, not the whole drive)."""
@@ -94,15 +95,19 @@ class FilesResult:
 class RecorderCalls:
     """Stands in for a :class:`~headingkit.recording.Recorder`: keeps the pipeline's recording calls, in order,
     for the file half to apply (:meth:`take`). The arrays passed are kept, not copied: callers hand over fresh ones.
+
+    ``skip_topics``: binary topics whose blocks are dropped (the file half copies them from the input instead).
     """
 
-    __slots__ = ("_calls",)
+    __slots__ = ("_calls", "skip_topics")
 
-    def __init__(self) -> None:
+    def __init__(self, skip_topics: tuple[str, ...] = ()) -> None:
         self._calls: list[tuple[str, tuple[Any, ...], dict[str, Any]]] = []
+        self.skip_topics = frozenset(skip_topics)
 
     def write_block(self, topic: str, t_ns: Any, columns: Any) -> None:
-        self._calls.append(("write_block", (topic, t_ns, columns), {}))
+        if topic not in self.skip_topics:
+            self._calls.append(("write_block", (topic, t_ns, columns), {}))
 
     def write(self, topic: str, t_ns: int, message: Any) -> None:
         self._calls.append(("write", (topic, t_ns, message), {}))
@@ -181,7 +186,7 @@ class ReplayFiles:
         try:
             tables = read_tables(
                 self.files,
-                ["/imu/raw", "/heading", *COPIED_TOPICS],
+                ["/heading", *COPIED_TOPICS],
                 *bounds,
                 on_salvage=lambda report: self._notes.setdefault(report.note()),
             )
@@ -208,6 +213,7 @@ class ReplayFiles:
             start_ns=self._start,
             span_ns=self._span,
         )
+        tables["/imu/raw"] = Table(imu.topic, t_ns, imu.rows[keep])
         copied = [tables[topic] for topic in COPIED_TOPICS if len(tables[topic])]
         self._timer.add("read", t0)
         return _Window(samples, copied, [0] * len(copied))

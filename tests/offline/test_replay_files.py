@@ -94,3 +94,17 @@ def test_auto_mode_uses_a_worker_when_two_cores_are_usable(tmp_path, good_drive)
         assert in_worker is (cores is not None and cores >= 2)
     finally:
         side.abort()
+
+
+def test_raw_topics_are_copied_byte_for_byte(tmp_path, wrong_drive) -> None:
+    from headingkit.recording import read_tables
+
+    config = load_config(wrong_drive.config)
+    out = tmp_path / "out.mcap"
+    replay(wrong_drive.logs, config, Calibration.load(wrong_drive.calibration), out)
+    topics = ["/imu/raw", "/can/rx", "/truth/pose", "/truth/sensor"]
+    before, after = read_tables(wrong_drive.logs, topics), read_tables([out], topics)
+    for topic in topics:
+        assert len(before[topic]) > 1000, topic
+        assert after[topic].t_ns.tolist() == before[topic].t_ns.tolist(), topic
+        assert after[topic].raw().tobytes() == before[topic].raw().tobytes(), topic  # temperature etc. kept
