@@ -59,6 +59,12 @@ pipeline ran on). The pipeline's own ``/imu/raw`` writes are dropped (:class:`Re
 READ_WINDOW_NS = 60_000_000_000
 """Log time read at once, ns (memory holds two windows of the input, not the whole drive)."""
 
+CHUNK_SPAN_S = 60.0
+"""Chunk flush interval of the output, s: longer than a block, so that chunks end where blocks end."""
+
+CHUNK_SIZE_KB = 16384
+"""Chunk size limit of the output, KiB: above a block of every topic (≈ 1.2 kB per 200 Hz sample: 2.3 MB for 10 s)."""
+
 
 @dataclass(slots=True)
 class WindowSamples:
@@ -174,7 +180,16 @@ class ReplayFiles:
         self.windows = _windows(files, window_ns)
         self._start = self.windows[0][0] if self.windows else 0
         self._span = max(1, self.windows[-1][1] - self._start) if self.windows else 1
-        settings = RecordingSettings(directory=str(out_dir), max_file_size_mb=0.0, max_duration_s=0.0, fsync="close")
+        # One chunk per block (apply() closes it): every topic of the block's seconds together, as a live recording's
+        # chunks hold every topic of theirs, and no chunk per topic or per low-rate message.
+        settings = RecordingSettings(
+            directory=str(out_dir),
+            max_file_size_mb=0.0,
+            max_duration_s=0.0,
+            chunk_flush_interval_s=CHUNK_SPAN_S,
+            chunk_size_kb=CHUNK_SIZE_KB,
+            fsync="close",
+        )
         self._recorder = Recorder(
             out_dir, vehicle=vehicle, config=config, settings=settings, handle_signals=handle_signals
         )
@@ -219,7 +234,8 @@ class ReplayFiles:
         return _Window(samples, copied, [0] * len(copied))
 
     def apply(self, window: _Window, calls: list[tuple[str, tuple[Any, ...], dict[str, Any]]], end_ns: int) -> None:
-        """Apply the pipeline's recording ``calls`` of one block, then copy the raw messages up to ``end_ns``."""
+        """Apply the pipeline's recording ``calls`` of one block, copy the raw messages up to ``end_ns`` and close
+        the chunk (one chunk per block)."""
         t0 = time.perf_counter()
         rec = self._recorder
         for name, args, kwargs in calls:
@@ -227,11 +243,12 @@ class ReplayFiles:
                 raise RecordingError(f"replay: {name!r} is not a recorder call")
             getattr(rec, name)(*args, **kwargs)
         t0 = self._timer.add("write", t0)
-        # The raw topics of the same time span, so the new file's chunks hold the same seconds as the old's.
+        # The raw topics of the same time span go into the same chunk.
         for k, table in enumerate(window.copied):
             stop = int(np.searchsorted(table.t_ns, end_ns, side="right"))
             self._copy(table, window.cursors[k], stop)
             window.cursors[k] = max(window.cursors[k], stop)
+        self._recorder.flush()
         self._timer.add("copy", t0)
 
     def finish(self, window: _Window) -> None:
@@ -251,7 +268,7 @@ class ReplayFiles:
         """Finish the recording."""
         t0 = time.perf_counter()
         self._recorder.close()
-        self._timer.add("write", t0)
+        self._timer.add("finish (summary, sync to disk)", t0)
         return FilesResult(self._recorder.paths, self._copied, list(self._notes), self._timer.totals)
 
     def abort(self) -> None:

@@ -43,6 +43,9 @@ def test_worker_and_in_process_replays_write_the_same_file(tmp_path, wrong_drive
     assert len(serial) > 10_000
     assert serial == worker  # same messages, same order, same bytes
     assert _chunk_count(out[False]) == _chunk_count(out[True])
+    # one chunk per 2000-sample block (150 s at 200 Hz in 60 s windows: 6 + 6 + 3 blocks), every topic in it
+    n_blocks = sum(-(-min(12_000, res.samples - k) // 2000) for k in range(0, res.samples, 12_000))
+    assert n_blocks <= _chunk_count(out[True]) <= n_blocks + 3
     assert {t for t, _, _ in worker} >= {"/imu/raw", "/heading", "/ekf/state", "/tf", "/can/rx", "/truth/pose"}
     assert sorted(p.name for p in tmp_path.iterdir()) == ["parallel-False.mcap", "parallel-True.mcap"]  # no leftovers
 
