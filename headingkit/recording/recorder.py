@@ -360,15 +360,18 @@ class Recorder:
         return f
 
     def _after_write(self, f: _OpenFile, t_first: int, t_ns: int) -> None:
-        """Track the open chunk's earliest data time; flush the chunk once it spans the flush interval (data or
-        wall time)."""
+        """Note the data time the open chunk started at (its first write's); flush the chunk once it spans the flush
+        interval from there (data or wall time).
+
+        Older data written later (a low-rate message stamped at the previous block's last sample, written after
+        the new block's CAN frames) does not move that start: it would make every chunk span exactly one interval
+        halfway through a block and split the block in two chunks."""
         if f.chunk_start_ns is None:
             if f.first_ns is None:
                 f.first_ns = t_first
             f.chunk_start_ns = t_first
             f.chunk_start_mono = time.monotonic()
             return
-        f.chunk_start_ns = min(f.chunk_start_ns, t_first)
         if t_ns - f.chunk_start_ns >= self._interval_ns or time.monotonic() - f.chunk_start_mono >= self._interval_s:
             self._flush_chunk(f, t_ns)
 

@@ -452,3 +452,25 @@ def test_write_many_with_an_unknown_topic_writes_nothing(settings: RecordingSett
         seqs = [m.sequence for _, c, m in make_reader(f).iter_messages() if c.topic == "/heading"]
     assert seqs == [1, 2], "no sequence number lost to the failed batch"
     assert [m.t_ns for m in read_messages(path)] == [1, 4, 4]
+
+
+def test_live_blocks_make_one_chunk_per_flush_interval(tmp_path: Path) -> None:
+    """The live write order: each 100 ms block's CAN frames, then (once a second) the residual stamped at the
+    previous second's last sample, then the block's other topics. The late residual must not split a second."""
+    from headingkit.recording import open_recording
+
+    s = RecordingSettings(directory=str(tmp_path), fsync="never")
+    rate, block = 200, 20
+    with Recorder(vehicle="van", settings=s) as rec:
+        for k in range(0, 10 * rate, block):
+            t_ns = (np.arange(k, k + block) * (1_000_000_000 // rate)).astype(np.int64)
+            rec.write_block("/can/rx", t_ns, {"id": np.full(block, 0x123), "dlc": np.full(block, 8)})
+            if k and k % rate == 0:
+                rec.write("/calibration/residual", int(t_ns[0]) - 5_000_000, {"state": "ok"})
+            rec.write_block("/imu/raw", t_ns, {"acc": np.zeros((block, 3))})
+            rec.write_block("/heading", t_ns, {"heading_deg": np.zeros(block)})
+        path = rec.path
+    chunks = open_recording(path).chunks
+    assert len(chunks) == 10  # one per second of data
+    starts = sorted(c.start_ns for c in chunks)
+    assert all(b - a >= 995_000_000 for a, b in zip(starts, starts[1:], strict=False))
