@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import re
 import threading
 import tomllib
@@ -473,4 +474,4 @@ def test_live_blocks_make_one_chunk_per_flush_interval(tmp_path: Path) -> None:
     chunks = open_recording(path).chunks
     assert len(chunks) == 10  # one per second of data
     starts = sorted(c.start_ns for c in chunks)
-    assert all(b - a >= 995_000_000 for a, b in zip(starts, starts[1:], strict=False))
+    assert all(b - a >= 995_000_000 for a, b in itertools.pairwise(starts))
