@@ -98,6 +98,8 @@ def main() -> None:
             print(f"replay end to end, {label:30s}: {res.wall_s:7.2f} s  {res.samples_per_s:10,.0f} samples/s")
             for k, v in res.time_s.items():
                 print(f"    {k:44s} : {v:7.2f} s  ({100 * v / res.wall_s:4.1f} % of the wall time)")
+            cpu = ", ".join(f"{k} {v:.2f} s" for k, v in res.cpu_s.items())
+            print(f"    CPU time: {cpu}")
         res = results[True]
 
         for label, block, record in (

@@ -57,8 +57,9 @@ ProgressCallback = Callable[[float], None]
 class ReplayResult:
     """What a replay produced: the output file, counts, timings (s) and heading statistics (deg).
 
-    ``parallel`` tells whether the file half ran in a worker process; ``time_s`` has the pipeline's time, the time
-    it waited for the file half, and the file half's own times (``files: read`` / ``write`` / ``copy``).
+    ``parallel`` tells whether the file half ran in a worker process; ``time_s`` has the pipeline's wall time, the
+    time it waited for the file half, and the file half's own (``files: read`` / ``write`` / ``copy`` / ``finish``);
+    ``cpu_s`` the CPU time of this process and, with a worker, of the worker (what a busy machine does not inflate).
     """
 
     out: Path
@@ -68,6 +69,7 @@ class ReplayResult:
     wall_s: float = 0.0
     parallel: bool = False
     time_s: dict[str, float] = field(default_factory=dict)
+    cpu_s: dict[str, float] = field(default_factory=dict)
     stats: dict[str, dict[str, float]] = field(default_factory=dict)
     calibration_events: dict[str, int] = field(default_factory=dict)
     notes: list[str] = field(default_factory=list)
@@ -88,6 +90,7 @@ class ReplayResult:
             "samples_per_s": self.samples_per_s,
             "parallel": self.parallel,
             "time_s": self.time_s,
+            "cpu_s": self.cpu_s,
             "heading": self.stats,
             "calibration_events": self.calibration_events,
             "notes": self.notes,
@@ -157,7 +160,7 @@ def replay(
     _check_output(out_path, files)
     tmp_dir = Path(tempfile.mkdtemp(prefix=f".{out_path.stem}.", dir=out_path.parent))
     result = ReplayResult(out=out_path)
-    wall0 = time.perf_counter()
+    wall0, cpu0 = time.perf_counter(), time.process_time()
     try:
         job = _Job(files, config, calibration, tmp_dir, recalibration, progress, block_samples)
         written = _run_mcap(job, result, parallel) if kind == "mcap" else _run_can(job, result)
@@ -176,6 +179,7 @@ def replay(
     finally:
         shutil.rmtree(tmp_dir, ignore_errors=True)
     result.wall_s = time.perf_counter() - wall0
+    result.cpu_s["this process"] = time.process_time() - cpu0
     if progress is not None:
         progress(1.0)
     return result
@@ -214,6 +218,8 @@ def _run_mcap(job: _Job, result: ReplayResult, parallel: bool | None) -> list[Pa
     result.copied = done.copied
     result.notes.extend(done.notes)
     result.time_s.update({f"files: {k}": v for k, v in done.time_s.items()})
+    if done.cpu_s is not None:
+        result.cpu_s["file process"] = done.cpu_s
     return done.paths
 
 

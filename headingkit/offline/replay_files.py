@@ -90,12 +90,14 @@ class WindowSamples:
 
 @dataclass(slots=True)
 class FilesResult:
-    """What the file half did: the files written, raw messages copied, notes (salvaged inputs), times (s)."""
+    """What the file half did: the files written, raw messages copied, notes (salvaged inputs), wall times per
+    stage (s) and, in a worker, the worker process's CPU time (s; None in the caller's process)."""
 
     paths: list[Path]
     copied: int
     notes: list[str]
     time_s: dict[str, float]
+    cpu_s: float | None = None
 
 
 class RecorderCalls:
@@ -523,7 +525,9 @@ def _serve(spec: _Spec, channel: _Channel) -> None:
         kind, _, _ = channel.recv()
         if kind != "close":
             raise RecordingError(f"replay: expected close, got {kind!r}")
-        channel.send(("done", files.close()))
+        done = files.close()
+        done.cpu_s = time.process_time()
+        channel.send(("done", done))
     except EOFError:
         if files is not None:
             files.abort()

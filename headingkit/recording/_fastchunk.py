@@ -208,7 +208,7 @@ class FastWriter(Writer):
         records = builder.record_writer
         offsets = records.count + np.arange(n, dtype=np.int64) * record.itemsize
         index.add_block(log_times, offsets)
-        records.write(out.tobytes())
+        records.write(memoryview(out).cast("B"))  # the record bytes, without an intermediate bytes copy
         if records.count > chunk_size:
             finalize()
 
