@@ -82,6 +82,7 @@ def main() -> None:
                                      "/truth/pose", "/truth/sensor"])  # fmt: skip
         n_msgs = sum(len(tab) for tab in tables.values())
         read_s = time.perf_counter() - t
+        del tables  # ~1 GB of rows for an hour: not kept while the replays run
         t = time.perf_counter()
         drive = load_drive(files, config)  # type: ignore[arg-type]
         load_s = time.perf_counter() - t
