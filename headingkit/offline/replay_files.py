@@ -423,7 +423,7 @@ class _InWorker:
 
     def __init__(self, spec: _Spec) -> None:
         self._process = subprocess.Popen(
-            [sys.executable, "-c", _WORKER_COMMAND], stdin=subprocess.PIPE, stdout=subprocess.PIPE
+            [sys.executable, "-c", _WORKER_COMMAND], stdin=subprocess.PIPE, stdout=subprocess.PIPE, env=_worker_env()
         )
         assert self._process.stdin is not None and self._process.stdout is not None
         self._channel = _Channel(self._process.stdout, self._process.stdin)
@@ -481,6 +481,17 @@ class _InWorker:
             with contextlib.suppress(OSError, ValueError):
                 if pipe is not None:
                     pipe.close()
+
+
+def _worker_env() -> dict[str, str]:
+    """The environment for the worker, so that it imports the same headingkit as this process: a source checkout
+    (run from there, or added to ``sys.path``) goes first on its ``PYTHONPATH``; an installed copy (under
+    site-packages) is found by the same interpreter anyway, and is not put before the standard library."""
+    env = dict(os.environ)
+    root = Path(__file__).resolve().parents[2]
+    if not {"site-packages", "dist-packages"} & set(root.parts):
+        env["PYTHONPATH"] = os.pathsep.join(p for p in (str(root), env.get("PYTHONPATH", "")) if p)
+    return env
 
 
 def worker_main() -> None:
