@@ -30,7 +30,7 @@ from headingkit.fusion.result import HeadingResult
 from headingkit.fusion.settings import FusionSettings
 from headingkit.fusion.wmm import EarthField, decimal_year, earth_field
 from headingkit.recal.batch import RecalRun, run_with_recalibration
-from headingkit.recal.recalibrator import STATES, Recalibrator
+from headingkit.recal.recalibrator import Recalibrator
 from headingkit.recording.encoding import stamp
 from headingkit.recording.messages import calibration_event, frame_transform_columns
 
@@ -271,7 +271,7 @@ class Pipeline:
             t=t,
             heading=run.heading,
             mag_calibrated=self._calibrated(t, m, cal_before, run),
-            states=[STATES[int(c)] for c in run.state_code],
+            states=run.states(),
             events=run.events,
             swapped=bool(run.swaps),
         )

@@ -31,6 +31,8 @@ from headingkit.recal.settings import RecalSettings
 STATE_CODES = {name: i for i, name in enumerate(STATES)}
 """Integer code of each live state in :attr:`RecalRun.state_code`."""
 
+_STATE_NAMES = np.array(STATES, dtype=object)
+
 
 @dataclass(frozen=True, slots=True)
 class RecalRun:
@@ -60,7 +62,7 @@ class RecalRun:
 
     def states(self) -> list[str]:
         """Live state names, one per sample."""
-        return [STATES[int(c)] for c in self.state_code]
+        return _STATE_NAMES[self.state_code].tolist()  # type: ignore[no-any-return]
 
 
 def _swap(filt: HeadingFilter, calibration: CalibrationLike) -> None:
