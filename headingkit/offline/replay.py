@@ -17,11 +17,14 @@ with the truth (simulations, or a reference INS logged on that topic).
 
 from __future__ import annotations
 
+import contextlib
 import os
 import shutil
+import signal
 import tempfile
+import threading
 import time
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -162,20 +165,21 @@ def replay(
     result = ReplayResult(out=out_path)
     wall0, cpu0 = time.perf_counter(), time.process_time()
     try:
-        job = _Job(files, config, calibration, tmp_dir, recalibration, progress, block_samples)
-        written = _run_mcap(job, result, parallel) if kind == "mcap" else _run_can(job, result)
-        if result.samples == 0:
-            raise InputError(f"no IMU samples in {', '.join(map(str, files))}")
-        if len(written) != 1:
-            raise RecordingError(f"replay produced {len(written)} files instead of one")
-        try:
-            os.link(written[0], out_path)  # fails if out appeared meanwhile: never overwrite
-        except FileExistsError as err:
-            raise InputError(f"--out {out_path} appeared during the replay; not overwritten") from err
-        except OSError:
-            if out_path.exists():
-                raise InputError(f"--out {out_path} appeared during the replay; not overwritten") from None
-            os.replace(written[0], out_path)
+        with _sigterm_as_exit():  # a terminated replay cleans up too (as Ctrl-C does)
+            job = _Job(files, config, calibration, tmp_dir, recalibration, progress, block_samples)
+            written = _run_mcap(job, result, parallel) if kind == "mcap" else _run_can(job, result)
+            if result.samples == 0:
+                raise InputError(f"no IMU samples in {', '.join(map(str, files))}")
+            if len(written) != 1:
+                raise RecordingError(f"replay produced {len(written)} files instead of one")
+            try:
+                os.link(written[0], out_path)  # fails if out appeared meanwhile: never overwrite
+            except FileExistsError as err:
+                raise InputError(f"--out {out_path} appeared during the replay; not overwritten") from err
+            except OSError:
+                if out_path.exists():
+                    raise InputError(f"--out {out_path} appeared during the replay; not overwritten") from None
+                os.replace(written[0], out_path)
     finally:
         shutil.rmtree(tmp_dir, ignore_errors=True)
     result.wall_s = time.perf_counter() - wall0
@@ -201,6 +205,24 @@ class _Job:
         return Pipeline(
             self.config, self.calibration, recorder=recorder, recalibration=self.recalibration, persist=False
         )
+
+
+@contextlib.contextmanager
+def _sigterm_as_exit() -> Iterator[None]:
+    """Turn SIGTERM into ``SystemExit(143)`` (in the main thread), so that the worker is stopped and the temporary
+    directory removed instead of left behind."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def stop(signum: int, frame: object) -> None:
+        raise SystemExit(128 + signum)
+
+    previous = signal.signal(signal.SIGTERM, stop)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
 
 
 def _run_mcap(job: _Job, result: ReplayResult, parallel: bool | None) -> list[Path]:

@@ -23,6 +23,13 @@ def _messages(path: Path) -> list[tuple[str, int, bytes]]:
         return [(c.topic, m.log_time, m.data) for _, c, m in reader.iter_messages(log_time_order=False)]
 
 
+def _child_processes() -> list[int]:
+    """This process's child processes (Linux /proc; empty elsewhere)."""
+    pid = os.getpid()
+    path = Path(f"/proc/{pid}/task/{pid}/children")
+    return [int(p) for p in path.read_text().split()] if path.exists() else []
+
+
 def _chunk_count(path: Path) -> int:
     with open(path, "rb") as f:
         summary = make_reader(f).get_summary()
@@ -73,6 +80,7 @@ def test_a_failure_in_the_pipeline_half_stops_the_worker(tmp_path, good_drive) -
     with pytest.raises(Stop):
         replay(good_drive.logs, config, cal, tmp_path / "out.mcap", parallel=True, progress=stop)
     assert list(tmp_path.iterdir()) == []
+    assert _child_processes() == []  # the worker is gone
 
 
 def test_a_worker_that_dies_is_an_error_not_a_hang(tmp_path, good_drive) -> None:
@@ -111,3 +119,22 @@ def test_raw_topics_are_copied_byte_for_byte(tmp_path, wrong_drive) -> None:
         assert len(before[topic]) > 1000, topic
         assert after[topic].t_ns.tolist() == before[topic].t_ns.tolist(), topic
         assert after[topic].raw().tobytes() == before[topic].raw().tobytes(), topic  # temperature etc. kept
+
+
+@pytest.mark.parametrize("parallel", [True, False])
+def test_sigterm_stops_the_replay_and_leaves_nothing_behind(tmp_path, good_drive, parallel) -> None:
+    import signal
+
+    config = load_config(good_drive.config)
+    cal = Calibration.load(good_drive.calibration)
+    before = signal.getsignal(signal.SIGTERM)
+
+    def terminate(fraction: float) -> None:
+        os.kill(os.getpid(), signal.SIGTERM)
+
+    with pytest.raises(SystemExit) as stopped:
+        replay(good_drive.logs, config, cal, tmp_path / "out.mcap", parallel=parallel, progress=terminate)
+    assert stopped.value.code == 143
+    assert list(tmp_path.iterdir()) == []  # no output, no temporary directory
+    assert _child_processes() == []  # the worker is gone
+    assert signal.getsignal(signal.SIGTERM) is before  # handler restored
