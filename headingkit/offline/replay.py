@@ -9,7 +9,7 @@ never overwritten, and an input is never the output.
 
 An MCAP replay runs as two halves (:mod:`headingkit.offline.replay_files`): the pipeline here, the files
 (reading, copying, encoding, compressing, writing) in a worker process when a second core is available. The output
-is the same byte for byte either way.
+holds the same messages in the same chunks either way.
 
 Heading statistics compare the new ``/heading`` with the logged one (old) and, when ``/truth/pose`` exists, both
 with the truth (simulations, or a reference INS logged on that topic).

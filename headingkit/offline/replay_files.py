@@ -6,10 +6,11 @@ A replay is two halves that exchange only arrays:
 * the *file* half (:class:`ReplayFiles`) decompresses and indexes the input, copies its raw topics byte for byte,
   and encodes, compresses and writes what the pipeline recorded.
 
-:func:`open_file_side` runs the file half in the caller's process or in a worker process (``spawn``; it imports only
-the recording code, ≈ 0.2 s), so that on a machine with two cores both halves work at once. The pipeline records
-into a :class:`RecorderCalls`, whose calls are applied to the real recorder by the file half, block by block, in
-the same order either way: the output file has the same bytes whichever way it ran.
+:func:`open_file_side` runs the file half in the caller's process or in a worker process (a ``python -c`` child that
+imports only the recording code, ≈ 0.2 s to start, fed through its standard input and output), so that on a machine
+with two cores both halves work at once. The pipeline records into a :class:`RecorderCalls`, whose calls are
+applied to the real recorder by the file half, block by block, in the same order either way: the output file holds
+the same messages in the same chunks whichever way it ran (only the start time in its metadata differs).
 
 Memory: the file half reads one window ahead of the pipeline, so at most two windows of the input are held.
 """
@@ -41,6 +42,7 @@ from headingkit.recording import Recorder, RecordingSettings, Table, open_record
 __all__ = [
     "COPIED_TOPICS",
     "READ_WINDOW_NS",
+    "Calls",
     "FileSide",
     "FilesResult",
     "RecorderCalls",
@@ -64,6 +66,10 @@ CHUNK_SPAN_S = 60.0
 
 CHUNK_SIZE_KB = 16384
 """Chunk size limit of the output, KiB: above a block of every topic (≈ 1.2 kB per 200 Hz sample: 2.3 MB for 10 s)."""
+
+
+Calls = list[tuple[str, tuple[Any, ...], dict[str, Any]]]
+"""Recorder calls of one block, in order: ``(method name, positional args, keyword args)``."""
 
 
 @dataclass(slots=True)
@@ -110,7 +116,7 @@ class RecorderCalls:
     __slots__ = ("_calls", "skip_topics")
 
     def __init__(self, skip_topics: tuple[str, ...] = ()) -> None:
-        self._calls: list[tuple[str, tuple[Any, ...], dict[str, Any]]] = []
+        self._calls: Calls = []
         self.skip_topics = frozenset(skip_topics)
 
     def write_block(self, topic: str, t_ns: Any, columns: Any) -> None:
@@ -126,7 +132,7 @@ class RecorderCalls:
     def attach_calibration(self, calibration: Any, t_ns: int) -> None:
         self._calls.append(("attach_calibration", (calibration, t_ns), {}))
 
-    def take(self) -> list[tuple[str, tuple[Any, ...], dict[str, Any]]]:
+    def take(self) -> Calls:
         """The calls so far (and forget them)."""
         calls, self._calls = self._calls, []
         return calls
@@ -218,7 +224,8 @@ class ReplayFiles:
         t_ns = t_ns[keep]
         if t_ns.size:
             self._prev_ns = int(t_ns[-1])
-        gyr, acc, mag, speed = (np.asarray(imu[k][keep], dtype=float) for k in ("gyr", "acc", "mag", "speed_mps"))
+        rows = imu.rows[keep]
+        gyr, acc, mag, speed = (np.asarray(rows[k], dtype=float) for k in ("gyr", "acc", "mag", "speed_mps"))
         samples = WindowSamples(
             t_ns=t_ns,
             gyr=gyr,
@@ -230,12 +237,12 @@ class ReplayFiles:
             start_ns=self._start,
             span_ns=self._span,
         )
-        tables["/imu/raw"] = Table(imu.topic, t_ns, imu.rows[keep])
+        tables["/imu/raw"] = Table(imu.topic, t_ns, rows)  # copied as the samples the pipeline ran on
         copied = [tables[topic] for topic in COPIED_TOPICS if len(tables[topic])]
         self._timer.add("read", t0)
         return _Window(samples, copied, [0] * len(copied))
 
-    def apply(self, window: _Window, calls: list[tuple[str, tuple[Any, ...], dict[str, Any]]], end_ns: int) -> None:
+    def apply(self, window: _Window, calls: Calls, end_ns: int) -> None:
         """Apply the pipeline's recording ``calls`` of one block, copy the raw messages up to ``end_ns`` and close
         the chunk (one chunk per block)."""
         t0 = time.perf_counter()
@@ -297,9 +304,6 @@ def _windows(files: list[Path], width_ns: int) -> list[tuple[int, int]]:
 
 
 # ------------------------------------------------------------------------------------------------ the two ways
-Calls = list[tuple[str, tuple[Any, ...], dict[str, Any]]]
-
-
 class FileSide(Protocol):
     """The file half as the pipeline half drives it."""
 
@@ -428,7 +432,6 @@ class _InWorker:
         assert self._process.stdin is not None and self._process.stdout is not None
         self._channel = _Channel(self._process.stdout, self._process.stdin)
         self._channel.send(spec)
-        self.waited_s = 0.0
 
     def _reply(self) -> tuple[str, Any]:
         try:
@@ -539,18 +542,12 @@ def _serve(spec: _Spec, channel: _Channel) -> None:
         done = files.close()
         done.cpu_s = time.process_time()
         channel.send(("done", done))
-    except EOFError:
+    except Exception as err:  # reported to the parent, which raises it (unless the parent has gone)
         if files is not None:
             files.abort()
-        raise
-    except HeadingkitError as err:
-        if files is not None:
-            files.abort()
-        channel.send(_portable(err))
-    except Exception:  # reported to the parent, which raises it
-        if files is not None:
-            files.abort()
-        channel.send(("crash", traceback.format_exc()))
+        if isinstance(err, EOFError):
+            raise
+        channel.send(_portable(err) if isinstance(err, HeadingkitError) else ("crash", traceback.format_exc()))
 
 
 def _write_window(files: ReplayFiles, window: _Window, channel: _Channel) -> None:

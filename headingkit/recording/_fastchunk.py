@@ -1,11 +1,13 @@
-"""A faster mcap ``Writer.add_message`` (byte-identical output, one ``struct.pack`` per message).
+"""A faster mcap ``Writer``: cheaper ``add_message`` (one ``struct.pack`` per message), whole blocks of messages
+(``add_block``), and chunks compressed at a chosen zstd level.
 
 mcap's :class:`~mcap.writer.Writer` builds a ``Message`` dataclass per call and writes its record through nine
 small ``RecordBuilder`` calls plus a length back-patch; at ~1600 messages/s that is about a third of the recorder's
-CPU. :class:`FastWriter` keeps mcap's Writer for everything else (schemas, channels, chunks, compression, indexes,
-summary) and only replaces ``add_message`` with the same bookkeeping done inline. The output is tested
-byte-for-byte against the stock Writer. It relies on two private attributes of mcap's Writer (its statistics and
-chunk builder); when a future mcap release changes them, :class:`FastWriter` falls back to the stock method.
+CPU; and it always compresses chunks at zstd level 3. :class:`FastWriter` keeps mcap's Writer for everything else
+(schemas, channels, indexes, summary), does the message bookkeeping inline and finishes chunks itself with the
+same records. At level 3 the output is tested byte-for-byte against the stock Writer. It relies on private
+attributes of mcap's Writer (its statistics, chunk builder, stream and record builder); when a future mcap release
+changes them, :class:`FastWriter` falls back to the stock methods.
 """
 
 from __future__ import annotations
