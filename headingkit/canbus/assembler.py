@@ -7,6 +7,9 @@ matching flag is set; every transition to stale is counted and reported. The gyr
 the newest timestamp of any sensor, so a silent gyro shows in :meth:`SampleAssembler.stale_sensors` while the
 other sensors keep talking.
 
+GNSS readings (``CanSettings.gnss``) are not part of an IMU sample: :class:`GnssAssembler` turns each course reading
+into a fix (:class:`headingkit.gnss.GnssFixes`) with the newest position attached, at the receiver's own rate.
+
 The optional vehicle speed (``CanSettings.speed``) is held the same way and attached as ``ImuSample.speed_mps``
 (NaN and :attr:`SampleFlags.SPEED_STALE` when stale). Without a speed source every sample carries
 ``speed_mps = NaN`` and no speed flag, exactly like before speed existed.
@@ -22,8 +25,9 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from headingkit.canbus.decoder import ALL_SENSORS, SENSORS, Reading
-from headingkit.canbus.settings import CanSettings
+from headingkit.canbus.settings import CanSettings, GnssMapping
 from headingkit.conventions import FloatArray
+from headingkit.gnss import GnssFixes
 
 _NAN3 = np.full(3, np.nan)
 _NAN1 = np.full(1, np.nan)
@@ -185,3 +189,40 @@ class SampleAssembler:
             if last is None or ref - last > self._timeout[sensor]:
                 out.append(sensor)
         return tuple(out)
+
+
+class GnssAssembler:
+    """GNSS readings → fixes: one per course/speed reading, with the newest position if it is fresh enough.
+
+    Positions arrive in their own frames (and on J1939 only every 5 s); a position older than
+    ``position_timeout_ms`` is not attached (NaN).
+    """
+
+    def __init__(self, mapping: GnssMapping) -> None:
+        self._timeout_s = mapping.position_timeout_ms / 1000.0
+        self._position: tuple[float, float, float] | None = None  # (t, lat, lon)
+        self._fixes: list[tuple[float, float, float, float, float, bool]] = []
+        self.fixes = 0
+        self.last_t = -math.inf
+
+    def push(self, reading: Reading) -> None:
+        """Take one ``gnss_course`` or ``gnss_position`` reading."""
+        if reading.sensor == "gnss_position":
+            self._position = (reading.t, reading.value[0], reading.value[1])
+            return
+        course, speed, magnetic = reading.value
+        lat = lon = math.nan
+        pos = self._position
+        if pos is not None and 0.0 <= reading.t - pos[0] <= self._timeout_s:
+            lat, lon = pos[1], pos[2]
+        self._fixes.append((reading.t, course, speed, lat, lon, bool(magnetic)))
+        self.fixes += 1
+        self.last_t = reading.t
+
+    def take(self) -> GnssFixes:
+        """The fixes assembled since the last call, in arrival order."""
+        rows, self._fixes = self._fixes, []
+        if not rows:
+            return GnssFixes.empty()
+        t, course, speed, lat, lon, magnetic = (np.array(col) for col in zip(*rows, strict=True))
+        return GnssFixes(t, course, speed, lat, lon, magnetic.astype(bool))

@@ -16,27 +16,41 @@ fault → ``error_code``, bit 1 saturated → ``out_of_range``).
 The optional vehicle speed (``CanSettings.speed``) is a fourth, one-value sensor ``"speed"`` (m/s): a DBC signal
 (same raw-code, counter and status conventions) or J1939 CCVS (PGN 65265) by PGN, whose raw codes follow J1939
 (``0xFB00``… reserved → ``out_of_range``, ``0xFE00``… error → ``error_code``, ``0xFF00``… → ``not_available``).
+
+The optional GNSS receiver (``CanSettings.gnss``) gives two more sensors: ``"gnss_course"`` — (course over ground
+rad clockwise from north in [0, 2π), speed over ground m/s, 1.0 if the course is magnetic else 0.0) — and
+``"gnss_position"`` — (latitude, longitude) in degrees; from NMEA 2000 PGN 129026/129025 or J1939 PGN 65256/65267
+by PGN (:mod:`headingkit.canbus.gnss`: not-available and error codes, courses beyond 2π or 360°, latitudes beyond
+±90° and longitudes beyond ±180° rejected by reason), or from DBC signals (the DBC conventions above).
 """
 
 from __future__ import annotations
 
+import functools
 import math
 from collections import Counter
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any, Literal, NamedTuple
 
 import can
 import cantools
 
-from headingkit.canbus import j1939
-from headingkit.canbus.settings import CanSettings, SignalMapping, SpeedMapping
+from headingkit.canbus import gnss, j1939
+from headingkit.canbus.settings import CanSettings, GnssMapping, SignalMapping, SpeedMapping
 from headingkit.errors import ConfigError
 
-Sensor = Literal["gyro", "accel", "mag", "speed"]
+Sensor = Literal["gyro", "accel", "mag", "speed", "gnss_course", "gnss_position"]
 SENSORS: tuple[Sensor, ...] = ("gyro", "accel", "mag")
 """The three IMU sensors (always configured)."""
 ALL_SENSORS: tuple[Sensor, ...] = (*SENSORS, "speed")
 """The IMU sensors plus the optional vehicle speed."""
+GNSS_SENSORS: tuple[Sensor, ...] = ("gnss_course", "gnss_position")
+"""The optional GNSS receiver's two readings: course and speed over ground, and position."""
+COUNTED_SENSORS: tuple[Sensor, ...] = (*ALL_SENSORS, *GNSS_SENSORS)
+"""Every sensor whose frames are counted."""
+
+_TWO_PI = 2.0 * math.pi
 
 REJECT_REASONS: tuple[str, ...] = (
     "error_frame",
@@ -101,8 +115,8 @@ class FrameCounters:
             "frames": self.frames,
             "accepted": self.accepted,
             "rejected": {r: self.rejected.get(r, 0) for r in REJECT_REASONS},
-            "per_sensor": {s: self.per_sensor.get(s, 0) for s in ALL_SENSORS},
-            "rejected_per_sensor": {s: self.rejected_per_sensor.get(s, 0) for s in ALL_SENSORS},
+            "per_sensor": {s: self.per_sensor.get(s, 0) for s in COUNTED_SENSORS},
+            "rejected_per_sensor": {s: self.rejected_per_sensor.get(s, 0) for s in COUNTED_SENSORS},
             "sequence_gaps": self.sequence_gaps,
         }
 
@@ -140,14 +154,46 @@ def _raw_codes(signal: Any) -> tuple[int, int]:
     return (1 << n) - 1, (1 << n) - 2
 
 
-def _mapping_layout(mapping: SignalMapping | SpeedMapping) -> tuple[tuple[str, ...], tuple[float, ...]]:
-    """Signal names and per-signal factors to canonical units of a sensor or speed mapping."""
+@dataclass(frozen=True, slots=True)
+class _Signals:
+    """Signals of one DBC message with their factors to canonical units (the GNSS parts of a GnssMapping)."""
+
+    message: str
+    signals: tuple[str, ...]
+    factors: tuple[float, ...]
+
+
+def _gnss_signals(mapping: GnssMapping) -> list[tuple[Sensor, _Signals]]:
+    """The DBC course (and position) signals of a ``protocol = "dbc"`` GNSS mapping."""
+    out: list[tuple[Sensor, _Signals]] = [
+        (
+            "gnss_course",
+            _Signals(
+                mapping.course_message,
+                (mapping.course_signal, mapping.speed_signal),
+                (mapping.course_factor(), mapping.speed_factor()),
+            ),
+        )
+    ]
+    if mapping.position_message:
+        pos = (mapping.latitude_signal, mapping.longitude_signal)
+        out.append(("gnss_position", _Signals(mapping.position_message, pos, (1.0, 1.0))))
+    return out
+
+
+Mapping = SignalMapping | SpeedMapping | _Signals
+
+
+def _mapping_layout(mapping: Mapping) -> tuple[tuple[str, ...], tuple[float, ...]]:
+    """Signal names and per-signal factors to canonical units of a sensor, speed or GNSS mapping."""
     if isinstance(mapping, SpeedMapping):
         return (mapping.signal,), (mapping.factor(),)
+    if isinstance(mapping, _Signals):
+        return mapping.signals, mapping.factors
     return tuple(mapping.signals), mapping.factors()
 
 
-def _dbc_handler(db: Any, mapping: SignalMapping | SpeedMapping, sensor: Sensor, path: Any) -> _DbcHandler:
+def _dbc_handler(db: Any, mapping: Mapping, sensor: Sensor, path: Any) -> _DbcHandler:
     try:
         message = db.get_message_by_name(mapping.message)
     except KeyError as err:
@@ -194,20 +240,22 @@ class FrameDecoder:
         self.database = database if database is not None else load_dbc(settings.dbc_file)
         path = settings.dbc_file
         self._by_id: dict[tuple[int, bool], _DbcHandler] = {}
-        self._by_pgn: dict[int, _DbcHandler | Sensor] = {}
-        mappings: list[tuple[Sensor, SignalMapping | SpeedMapping]] = [("mag", settings.mag_mapping)]
+        self._by_pgn: dict[int, _DbcHandler] = {}
+        self._native: dict[int, Callable[[can.Message], Reading | None]] = {}  # parameter groups decoded here
+        mappings: list[tuple[Sensor, Mapping]] = [("mag", settings.mag_mapping)]
         if settings.profile == "dbc":
             mappings = [("gyro", settings.gyro), ("accel", settings.accel), *mappings]
         else:
-            self._by_pgn[j1939.PGN_ARI] = "gyro"
-            self._by_pgn[j1939.PGN_ACCS] = "accel"
+            self._native[j1939.PGN_ARI] = functools.partial(self._decode_j1939, "gyro")
+            self._native[j1939.PGN_ACCS] = functools.partial(self._decode_j1939, "accel")
         speed = settings.speed
         if speed is not None:
             if speed.is_ccvs:
-                self._by_pgn[j1939.PGN_CCVS] = "speed"
+                self._native[j1939.PGN_CCVS] = self._decode_ccvs
             else:
                 mappings.append(("speed", speed))
         self._speed_factor = 1.0 if speed is None else speed.factor()
+        mappings.extend(self._gnss_decoders(settings.gnss))
         for sensor, mapping in mappings:
             handler = _dbc_handler(self.database, mapping, sensor, path)
             msg = handler.message
@@ -221,14 +269,32 @@ class FrameDecoder:
         # FLU → FRD: x stays, y and z change sign.
         self._ari_factors = (deg * g[0], (-deg if flip else deg) * g[1], (-deg if flip else deg) * g[2])
         self._accs_factors = (a[0], (-1.0 if flip else 1.0) * a[1], (-1.0 if flip else 1.0) * a[2])
-        self._limits = {
-            "gyro": settings.max_gyro_rad_s,
-            "accel": settings.max_acc,
-            "mag": settings.max_mag_ut,
-            "speed": settings.max_speed_mps,
+        self._limits: dict[str, tuple[float, ...]] = {  # largest |value| per component
+            "gyro": (settings.max_gyro_rad_s,) * 3,
+            "accel": (settings.max_acc,) * 3,
+            "mag": (settings.max_mag_ut,) * 3,
+            "speed": (settings.max_speed_mps,),
+            "gnss_course": (_TWO_PI, settings.max_speed_mps, 1.0),
+            "gnss_position": (90.0, 180.0),
         }
         self._last_t: dict[str, float] = {}
         self._last_counter: dict[str, int] = {}
+
+    def _gnss_decoders(self, mapping: GnssMapping | None) -> list[tuple[Sensor, Mapping]]:
+        """Register the GNSS receiver's parameter groups; the DBC mappings of a ``dbc`` receiver to add."""
+        if mapping is None:
+            return []
+        if mapping.protocol == "dbc":
+            return list(_gnss_signals(mapping))
+        if mapping.protocol == "j1939":
+            course, position = gnss.PGN_VEHICLE_DIRECTION_SPEED, gnss.PGN_VEHICLE_POSITION
+            decode_course, decode_position = gnss.decode_vehicle_direction_speed, gnss.decode_vehicle_position
+        else:
+            course, position = gnss.PGN_COG_SOG_RAPID, gnss.PGN_POSITION_RAPID
+            decode_course, decode_position = gnss.decode_cog_sog, gnss.decode_position_rapid
+        self._native[course] = functools.partial(self._decode_gnss, "gnss_course", decode_course)
+        self._native[position] = functools.partial(self._decode_gnss, "gnss_position", decode_position)
+        return []
 
     # ------------------------------------------------------------------------------------------------ decode
     def decode(self, msg: can.Message) -> Reading | None:
@@ -242,13 +308,12 @@ class FrameDecoder:
             c.reject("remote_frame")
             return None
         handler = self._by_id.get((msg.arbitration_id, bool(msg.is_extended_id)))
-        if handler is None and msg.is_extended_id and self._by_pgn:
-            found = self._by_pgn.get(j1939.pgn_from_id(msg.arbitration_id))
-            if found == "speed":
-                return self._decode_ccvs(msg)
-            if isinstance(found, str):
-                return self._decode_j1939(found, msg)
-            handler = found
+        if handler is None and msg.is_extended_id:
+            pgn = j1939.pgn_from_id(msg.arbitration_id)
+            native = self._native.get(pgn)
+            if native is not None:
+                return native(msg)
+            handler = self._by_pgn.get(pgn)
         if handler is None:
             c.reject("unknown_id")
             return None
@@ -259,8 +324,7 @@ class FrameDecoder:
         if not all(math.isfinite(v) for v in value):
             c.reject("nan", sensor)
             return None
-        limit = self._limits[sensor]
-        if any(abs(v) > limit for v in value):
+        if any(abs(v) > limit for v, limit in zip(value, self._limits[sensor], strict=False)):
             c.reject("out_of_range", sensor)
             return None
         t = float(msg.timestamp)
@@ -316,6 +380,11 @@ class FrameDecoder:
             value: tuple[float, ...] = (values[0] * f[0], values[1] * f[1], values[2] * f[2])
         else:
             value = tuple(v * k for v, k in zip(values, f, strict=True))
+        if sensor == "gnss_course":  # a signed course (−180 … 180°) is fine: normalise to [0, 2π)
+            if not abs(value[0]) <= _TWO_PI:
+                c.reject("out_of_range", sensor)
+                return None
+            value = (value[0] % _TWO_PI, value[1], 0.0)
         reading = self._finish(sensor, msg, value)
         if reading is not None and h.counter is not None:
             self._sequence(sensor, int(raw[h.counter]), 1 << h.message.get_signal_by_name(h.counter).length)
@@ -359,6 +428,19 @@ class FrameDecoder:
         if self._reject_j1939_raw("speed", raw):
             return None
         return self._finish("speed", msg, (j1939.ccvs_speed_kmh(raw) * self._speed_factor,))
+
+    def _decode_gnss(
+        self, sensor: Sensor, decode: Callable[[bytes | bytearray], gnss.Decoded], msg: can.Message
+    ) -> Reading | None:
+        """NMEA 2000 / J1939 GNSS parameter groups (:mod:`headingkit.canbus.gnss`)."""
+        if len(msg.data) != 8:
+            self.counters.reject("wrong_dlc", sensor)
+            return None
+        status, value = decode(msg.data)
+        if status != "ok":
+            self.counters.reject(status, sensor)
+            return None
+        return self._finish(sensor, msg, value)
 
     def _sequence(self, sensor: str, counter: int, modulo: int) -> None:
         last = self._last_counter.get(sensor)

@@ -9,6 +9,11 @@ by default every 10th sample (20 Hz at 200 Hz; real CCVS runs at 10–20 Hz). Va
 scaling and clipped inside the valid raw range (never producing a not-available/error code; CCVS clips reverse
 speeds to 0, having no sign).
 
+A drive with a GNSS receiver (``drive.gnss``) also carries its fixes, at their own rate, before the IMU frames of
+the sample they fall on: position first, then course and speed, in the protocol of ``settings.gnss`` (NMEA 2000
+PGN 129025/129026 by default on the ``dbc`` profile, J1939 PGN 65267/65256 on ``j1939``, or the DBC messages of a
+``dbc`` GNSS mapping). The bus carries them whether or not the receiving side decodes GNSS.
+
 Sensor axes: the drive's sensor frame. For the J1939 profile the FRD sensor axes are converted to J1939's FLU
 (``j1939_axes="flu"``) exactly as the decoder converts them back.
 """
@@ -24,9 +29,9 @@ from typing import Any
 import can
 import numpy as np
 
-from headingkit.canbus import j1939
+from headingkit.canbus import gnss, j1939
 from headingkit.canbus.decoder import load_dbc
-from headingkit.canbus.settings import CanSettings, SignalMapping, SpeedMapping
+from headingkit.canbus.settings import CanSettings, GnssMapping, SignalMapping, SpeedMapping
 from headingkit.errors import ConfigError
 from headingkit.simulation import SimulatedDrive
 
@@ -114,6 +119,7 @@ def drive_frames(
     if settings.profile == "j1939" and mag_msg.is_extended_frame:
         mag_id = j1939.make_id(j1939.pgn_from_id(mag_msg.frame_id), source_address, (mag_msg.frame_id >> 26) & 0x7)
     mag_enc = _DbcEncoder(db, mag_map, frame_id=mag_id)
+    receiver = _GnssEncoder(drive, settings, db, t0) if drive.gnss is not None else None
     if settings.profile == "dbc":
         yield from _dbc_frames(
             drive,
@@ -124,9 +130,12 @@ def drive_frames(
             _DbcEncoder(db, settings.gyro),
             _DbcEncoder(db, settings.accel),
             speed,
+            receiver,
         )
     else:
-        yield from _j1939_frames(drive, settings, t0, accel_divider, mag_divider, mag_enc, source_address, speed)
+        yield from _j1939_frames(
+            drive, settings, t0, accel_divider, mag_divider, mag_enc, source_address, speed, receiver
+        )
 
 
 class _SpeedEncoder:
@@ -153,6 +162,68 @@ class _SpeedEncoder:
         return _msg(t, self.frame_id, self.extended, self.dbc.encode(value, k // self.divider))
 
 
+class _GnssEncoder:
+    """The GNSS receiver's frames, by the sample index they are sent before (built a chunk at a time)."""
+
+    SOURCE_ADDRESS = 0x1C
+    """Source address of the simulated receiver (28)."""
+
+    def __init__(self, drive: SimulatedDrive, settings: CanSettings, db: Any, t0: float) -> None:
+        fixes = drive.gnss
+        if fixes is None:  # pragma: no cover - only built for drives with a receiver
+            raise ConfigError("the drive has no GNSS receiver")
+        default = "j1939" if settings.profile == "j1939" else "nmea2000"
+        self.mapping = settings.gnss or GnssMapping(protocol=default)
+        self.fixes = fixes
+        self.index = np.clip(np.rint(fixes.t * drive.rate_hz).astype(np.int64), 0, max(len(drive) - 1, 0))
+        self.t0 = t0
+        self.db = db
+        self._sid = 0
+
+    def frames(self, start: int, stop: int) -> dict[int, list[can.Message]]:
+        """``{sample index: [position frame, course frame]}`` for the fixes on samples ``start:stop``."""
+        out: dict[int, list[can.Message]] = {}
+        f = self.fixes
+        lo, hi = np.searchsorted(self.index, [start, stop])
+        for j in range(int(lo), int(hi)):
+            t = self.t0 + float(f.t[j])
+            course = math.radians(float(f.course_deg[j]))
+            out[int(self.index[j])] = self._encode(t, float(f.latitude_deg[j]), float(f.longitude_deg[j]), course,
+                                                   float(f.speed_mps[j]))  # fmt: skip
+        return out
+
+    def _encode(self, t: float, lat: float, lon: float, course: float, speed: float) -> list[can.Message]:
+        m = self.mapping
+        sa = self.SOURCE_ADDRESS
+        if m.protocol == "nmea2000":
+            self._sid = (self._sid + 1) % 253
+            return [
+                _msg(t, j1939.make_id(gnss.PGN_POSITION_RAPID, sa, 2), True, gnss.encode_position_rapid(lat, lon)),
+                _msg(t, j1939.make_id(gnss.PGN_COG_SOG_RAPID, sa, 2), True,
+                     gnss.encode_cog_sog(course, speed, sid=self._sid)),
+            ]  # fmt: skip
+        if m.protocol == "j1939":
+            return [
+                _msg(t, j1939.make_id(gnss.PGN_VEHICLE_POSITION, sa, 6), True, gnss.encode_vehicle_position(lat, lon)),
+                _msg(t, j1939.make_id(gnss.PGN_VEHICLE_DIRECTION_SPEED, sa, 6), True,
+                     gnss.encode_vehicle_direction_speed(course, speed)),
+            ]  # fmt: skip
+        out = []
+        if m.position_message:
+            out.append(self._dbc(t, m.position_message, {m.latitude_signal: lat, m.longitude_signal: lon}))
+        course_value = course / m.course_factor()
+        out.append(
+            self._dbc(t, m.course_message, {m.course_signal: course_value, m.speed_signal: speed / m.speed_factor()})
+        )
+        return out
+
+    def _dbc(self, t: float, name: str, values: dict[str, float]) -> can.Message:
+        message = self.db.get_message_by_name(name)
+        data = {s.name: values.get(s.name, 0) for s in message.signals}
+        payload = message.encode(data, scaling=True, strict=False)
+        return _msg(t, message.frame_id, bool(message.is_extended_frame), payload)
+
+
 def _speed_encoder(db: Any, settings: CanSettings, divider: int, source_address: int) -> _SpeedEncoder | None:
     if settings.speed is None or divider == 0:
         return None
@@ -168,9 +239,11 @@ def _dbc_frames(
     gyro_enc: _DbcEncoder,
     acc_enc: _DbcEncoder,
     speed: _SpeedEncoder | None,
+    receiver: _GnssEncoder | None,
 ) -> Iterator[can.Message]:
     for start in range(0, len(drive), CHUNK):
         stop = min(start + CHUNK, len(drive))
+        gnss_frames = receiver.frames(start, stop) if receiver is not None else {}
         times = (t0 + drive.t[start:stop]).tolist()
         mag_raw = mag_enc.raw(drive.mag[start:stop])
         gyr_raw = gyro_enc.raw(drive.gyr[start:stop])
@@ -178,6 +251,8 @@ def _dbc_frames(
         speed_raw = None if speed is None else speed.raw(drive.speed_mps[start:stop])
         for i, k in enumerate(range(start, stop)):
             t = times[i]
+            if gnss_frames and k in gnss_frames:
+                yield from gnss_frames[k]
             if k % accel_divider == 0:
                 yield _msg(t, acc_enc.frame_id, acc_enc.extended, acc_enc.encode(acc_raw[i], k // accel_divider))
             if k % mag_divider == 0:
@@ -196,6 +271,7 @@ def _j1939_frames(
     mag_enc: _DbcEncoder,
     source_address: int,
     speed: _SpeedEncoder | None,
+    receiver: _GnssEncoder | None,
 ) -> Iterator[can.Message]:
     ari_id = j1939.make_id(j1939.PGN_ARI, source_address, 3)
     accs_id = j1939.make_id(j1939.PGN_ACCS, source_address, 3)
@@ -209,8 +285,11 @@ def _j1939_frames(
         gyr_j = np.degrees(drive.gyr[start:stop] * flu / gyro_scale)  # (roll, pitch, yaw) rate in FLU, deg/s
         acc_j = drive.acc[start:stop] * flu / acc_scale  # (longitudinal, lateral, vertical), m/s²
         speed_raw = None if speed is None else speed.raw(drive.speed_mps[start:stop])
+        gnss_frames = receiver.frames(start, stop) if receiver is not None else {}
         for i, k in enumerate(range(start, stop)):
             t = times[i]
+            if gnss_frames and k in gnss_frames:
+                yield from gnss_frames[k]
             if k % accel_divider == 0:
                 a = acc_j[i]
                 yield _msg(t, accs_id, True, j1939.encode_accs(a[1], a[0], a[2]))

@@ -7,9 +7,11 @@ Profiles:
 * ``j1939`` — gyro from J1939 ARI (PGN 61482), accelerometer from ACCS (PGN 61485), matched by PGN whatever the
   source address; the magnetometer still comes from the DBC (default message ``IMU_Mag_J1939``).
 
-Optional fourth input, either profile: the vehicle (wheel) speed, a :class:`SpeedMapping` in ``CanSettings.speed``
-(``None`` = no speed source, the default). Its default source is J1939 CCVS (PGN 65265, wheel-based vehicle speed,
-matched by PGN) for the ``j1939`` profile and the shipped DBC's ``VEH_WheelSpeed`` frame for the ``dbc`` profile.
+Optional inputs, either profile: a GNSS receiver (:class:`GnssMapping`: NMEA 2000 PGN 129026/129025, J1939 PGN
+65256/65267 or DBC signals) in ``CanSettings.gnss``; and the vehicle (wheel) speed, a :class:`SpeedMapping` in
+``CanSettings.speed`` (``None`` = no speed source, the default). Its default source is J1939 CCVS (PGN 65265,
+wheel-based vehicle speed, matched by PGN) for the ``j1939`` profile and the shipped DBC's ``VEH_WheelSpeed`` frame
+for the ``dbc`` profile.
 """
 
 from __future__ import annotations
@@ -150,6 +152,67 @@ class SpeedMapping:
         return UNIT_FACTORS[unit] * self.scale
 
 
+GNSS_PROTOCOLS = ("nmea2000", "j1939", "dbc")
+COURSE_UNITS = ("deg", "rad")
+GNSS_SPEED_UNITS = ("m/s", "km/h", "mph", "kn")
+_GNSS_SPEED_FACTORS = {"m/s": 1.0, "km/h": 1.0 / 3.6, "mph": 0.44704, "kn": 1852.0 / 3600.0}
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class GnssMapping:
+    """Where the GNSS receiver's course, speed and position come from (``[can.gnss]``).
+
+    Attributes:
+        protocol: ``"nmea2000"`` — PGN 129026 (COG & SOG, rapid) and 129025 (position, rapid), matched by PGN
+            whatever the source address; ``"j1939"`` — PGN 65256 (vehicle direction/speed: compass bearing and
+            navigation-based speed) and 65267 (vehicle position); ``"dbc"`` — the DBC signals named below.
+            Default ``""`` = the profile's: ``"j1939"`` for the ``j1939`` profile, ``"nmea2000"`` for ``dbc``.
+        course_message: DBC message with the course and speed signals (``dbc`` only).
+        course_signal: course over ground signal, clockwise from true north (``dbc`` only), default ``"Course"``.
+        course_unit: ``"deg"`` or ``"rad"`` (default ``"deg"``).
+        speed_signal: speed over ground signal in ``course_message``, default ``"Speed"``.
+        speed_unit: ``"m/s"``, ``"km/h"``, ``"mph"`` or ``"kn"`` (default ``"m/s"``).
+        position_message: DBC message with latitude and longitude in degrees (``dbc`` only; ``""``: no position).
+        latitude_signal, longitude_signal: their signal names, default ``"Latitude"`` / ``"Longitude"``.
+        position_timeout_ms: a position older than this is not attached to a course fix, ms (1 – 600 000), default
+            6000 (J1939 sends its position every 5 s; NMEA 2000's rapid update at 10 Hz).
+    """
+
+    protocol: str = ""
+    course_message: str = ""
+    course_signal: str = "Course"
+    course_unit: str = "deg"
+    speed_signal: str = "Speed"
+    speed_unit: str = "m/s"
+    position_message: str = ""
+    latitude_signal: str = "Latitude"
+    longitude_signal: str = "Longitude"
+    position_timeout_ms: float = 6000.0
+
+    def __post_init__(self) -> None:
+        if self.protocol not in ("", *GNSS_PROTOCOLS):
+            raise ConfigError(f"GnssMapping.protocol (={self.protocol!r}) must be one of {', '.join(GNSS_PROTOCOLS)}")
+        if self.course_unit not in COURSE_UNITS:
+            raise ConfigError(
+                f"GnssMapping.course_unit (={self.course_unit!r}) must be one of {', '.join(COURSE_UNITS)}"
+            )
+        if self.speed_unit not in GNSS_SPEED_UNITS:
+            raise ConfigError(
+                f"GnssMapping.speed_unit (={self.speed_unit!r}) must be one of {', '.join(GNSS_SPEED_UNITS)}"
+            )
+        if self.protocol == "dbc" and not self.course_message:
+            raise ConfigError("GnssMapping.course_message must name the DBC message of the course (protocol 'dbc')")
+        _check_range("GnssMapping", "position_timeout_ms", self.position_timeout_ms, 1.0, 600_000.0)
+
+    def course_factor(self) -> float:
+        """Factor from the DBC-scaled course to rad."""
+        return math.pi / 180.0 if self.course_unit == "deg" else 1.0
+
+    def speed_factor(self) -> float:
+        """Factor from the DBC-scaled speed to m/s."""
+        return _GNSS_SPEED_FACTORS[self.speed_unit]
+
+
 def default_speed(profile: str = "dbc") -> SpeedMapping:
     """CCVS for the j1939 profile, the shipped DBC's ``VEH_WheelSpeed.WheelSpeed`` (km/h) for dbc; timeout 500 ms."""
     return SpeedMapping(message=CCVS_MESSAGE if profile == "j1939" else DEFAULT_SPEED_MESSAGE)
@@ -187,6 +250,8 @@ class CanSettings:
         speed: :class:`SpeedMapping` of the vehicle (wheel) speed, or ``None`` (default) for a vehicle without a
             speed source (samples then carry ``speed_mps = NaN`` and no speed flag). An empty ``message`` is
             replaced by the profile's default (``"CCVS"`` / ``"VEH_WheelSpeed"``).
+        gnss: :class:`GnssMapping` of a GNSS receiver (course, speed and position over ground), or ``None``
+            (default: none). An empty ``protocol`` is replaced by the profile's (``"j1939"`` / ``"nmea2000"``).
         j1939_axes: axes of the J1939 ARI/ACCS values, ``"flu"`` (x forward, y left, z up: the right-handed,
             z-up system of J1939 IMUs, converted to FRD) or ``"frd"``; default ``"flu"``.
         max_gyro_rad_s: decoded rates beyond this are out of range, rad/s, default 35 (≈ 2000 °/s).
@@ -210,6 +275,7 @@ class CanSettings:
     accel: SignalMapping = field(default_factory=default_accel)
     mag: SignalMapping | None = None
     speed: SpeedMapping | None = None
+    gnss: GnssMapping | None = None
     j1939_axes: str = "flu"
     max_gyro_rad_s: float = 35.0
     max_acc: float = 160.0
@@ -249,6 +315,12 @@ class CanSettings:
             if not self.speed.message:
                 default = default_speed(self.profile).message
                 object.__setattr__(self, "speed", dataclasses.replace(self.speed, message=default))
+        if self.gnss is not None:
+            if not isinstance(self.gnss, GnssMapping):
+                raise ConfigError("CanSettings.gnss must be a GnssMapping (or absent for no GNSS receiver)")
+            if not self.gnss.protocol:
+                protocol = "j1939" if self.profile == "j1939" else "nmea2000"
+                object.__setattr__(self, "gnss", dataclasses.replace(self.gnss, protocol=protocol))
 
     @property
     def dbc_file(self) -> Path:

@@ -30,27 +30,42 @@ from typing import Any
 
 import can
 
-from headingkit.canbus.assembler import ImuSample, SampleAssembler
-from headingkit.canbus.decoder import FrameDecoder, load_dbc
+from headingkit.canbus.assembler import GnssAssembler, ImuSample, SampleAssembler
+from headingkit.canbus.decoder import GNSS_SENSORS, FrameDecoder, load_dbc
 from headingkit.canbus.emitter import BusEmitter, drive_frames, open_virtual_sender
 from headingkit.canbus.logfiles import read_log
 from headingkit.canbus.settings import CanSettings
 from headingkit.errors import SourceError
+from headingkit.gnss import GnssFixes
 from headingkit.simulation import SimulatedDrive
 
 
 class ImuDecoder:
-    """Frames → samples, single-threaded: decoder + assembler with their counters."""
+    """Frames → samples, single-threaded: decoder + assembler with their counters.
+
+    GNSS fixes (when ``settings.gnss`` is configured) are collected on the side: :meth:`take_gnss`.
+    """
 
     def __init__(self, settings: CanSettings, *, database: Any = None) -> None:
         self.settings = settings
         self.decoder = FrameDecoder(settings, database=database)
         self.assembler = SampleAssembler(settings)
+        self.gnss = GnssAssembler(settings.gnss) if settings.gnss is not None else None
 
     def feed(self, msg: can.Message) -> ImuSample | None:
         """One frame in; a sample out when the frame completes one (a gyro frame)."""
         reading = self.decoder.decode(msg)
-        return None if reading is None else self.assembler.push(reading)
+        if reading is None:
+            return None
+        if reading.sensor in GNSS_SENSORS:
+            if self.gnss is not None:
+                self.gnss.push(reading)
+            return None
+        return self.assembler.push(reading)
+
+    def take_gnss(self) -> GnssFixes:
+        """The GNSS fixes decoded since the last call (empty without a GNSS receiver)."""
+        return self.gnss.take() if self.gnss is not None else GnssFixes.empty()
 
     def feed_many(self, messages: Iterable[can.Message]) -> list[ImuSample]:
         """All samples of a batch of frames."""
@@ -63,11 +78,14 @@ class ImuDecoder:
 
     def status(self) -> dict[str, Any]:
         """Frame and sample counters plus the stale sensors (at the newest frame time)."""
-        return {
+        out: dict[str, Any] = {
             "frames": self.decoder.counters.as_dict(),
             "samples": self.assembler.counters.as_dict(),
             "stale": list(self.assembler.stale_sensors()),
         }
+        if self.gnss is not None:
+            out["gnss"] = {"fixes": self.gnss.fixes, "last_fix_t": self.gnss.last_t}
+        return out
 
 
 class ImuListener(can.Listener):
@@ -372,6 +390,10 @@ class CanSource:
         if not out and self._simulation_finished():
             self._state = "ended"
         return out
+
+    def take_gnss(self) -> GnssFixes:
+        """GNSS fixes decoded since the last call (in the consumer's thread, like the samples)."""
+        return self.imu.take_gnss()
 
     def take_frames(self) -> list[can.Message]:
         """Raw frames received since the last call, in arrival order (only with ``keep_frames=True``; for

@@ -12,10 +12,11 @@ also declares ``properties`` and a single ``type`` for the same reason). Units a
 µT) unless the field name carries a suffix.
 
 Encodings: the per-sample topics (``/can/rx``, ``/imu/raw``, ``/mag/calibrated``, ``/heading``, ``/ekf/state``,
-``/tf``, ``/truth/*``) are recorded in a fixed binary layout (``ros2msg`` schema + CDR, :mod:`headingkit.recording.cdr`,
-read natively by Foxglove) — written and read in whole blocks with numpy. Their JSON Schema below describes the dict
-form readers return; a float that is not available is NaN there. The other topics are JSON; JSON has no NaN, so a
-non-finite float is written as ``null`` (readers must expect ``None`` there).
+``/tf``, ``/gnss``, ``/truth/*``) are recorded in a fixed binary layout (``ros2msg`` schema + CDR,
+:mod:`headingkit.recording.cdr`, read natively by Foxglove) — written and read in whole blocks with numpy. Their
+JSON Schema below describes the dict form readers return; a float that is not available is NaN there. The other
+topics are JSON; JSON has no NaN, so a non-finite float is written as ``null`` (readers must expect ``None``
+there).
 """
 
 from __future__ import annotations
@@ -259,6 +260,35 @@ _SCHEMAS: dict[str, dict[str, Any]] = {
         ["quat", "heading_deg", "true_heading_deg", "roll_deg", "pitch_deg"],
         open_=True,
     ),
+    "headingkit.Gnss": _object(
+        "headingkit.Gnss",
+        "A GNSS fix: course and speed over ground as received, the newest position, and whether the course is a "
+        "heading reference",
+        {
+            "course_deg": _num("Course over ground, clockwise from true north, [0, 360) deg (NaN: not available)"),
+            "speed_mps": _num("Speed over ground, m/s (NaN: not available)"),
+            "latitude_deg": _num("Latitude of the newest position, WGS 84 deg (NaN: none)"),
+            "longitude_deg": _num("Longitude of the newest position, WGS 84 deg (NaN: none)"),
+            "course_sigma_deg": _num("1-σ of the course as a true-heading measurement, deg (inf: not usable)"),
+            "valid": {
+                "type": "boolean",
+                "description": "Fix quality: the course is a heading reference (speed, yaw rate, steady course)",
+            },
+        },
+        ["course_deg", "speed_mps", "course_sigma_deg", "valid"],
+    ),
+    "headingkit.TruthGnss": _object(
+        "headingkit.TruthGnss",
+        "Simulator ground truth at each GNSS fix",
+        {
+            "latitude_deg": _num("True latitude, deg"),
+            "longitude_deg": _num("True longitude, deg"),
+            "course_deg": _num("True course over ground (direction of the velocity), deg"),
+            "speed_mps": _num("True speed over ground, m/s"),
+        },
+        ["latitude_deg", "longitude_deg", "course_deg", "speed_mps"],
+        open_=True,
+    ),
     "headingkit.TruthSensor": _object(
         "headingkit.TruthSensor",
         "Simulator ground truth: sensor errors",
@@ -392,6 +422,28 @@ _LAYOUTS: dict[str, Layout] = {
             _f64("speed_mps"),
         ),
     ),
+    "/gnss": Layout(
+        "headingkit/msg/Gnss",
+        (
+            time_field(comment="fix time"),
+            _f64("course_deg", comment="course over ground, clockwise from true north, [0, 360) (NaN: n/a)"),
+            _f64("speed_mps", comment="speed over ground, m/s (NaN: n/a)"),
+            _f64("latitude_deg", comment="newest position, WGS 84 (NaN: none)"),
+            _f64("longitude_deg", comment="newest position, WGS 84 (NaN: none)"),
+            _f64("course_sigma_deg", comment="1-sigma of the course as a true-heading measurement (inf: not usable)"),
+            _bool("valid", "fix quality: the course is a heading reference"),
+        ),
+    ),
+    "/truth/gnss": Layout(
+        "headingkit/msg/TruthGnss",
+        (
+            time_field(),
+            _f64("latitude_deg"),
+            _f64("longitude_deg"),
+            _f64("course_deg", comment="true course over ground"),
+            _f64("speed_mps", comment="true speed over ground"),
+        ),
+    ),
     "/truth/sensor": Layout(
         "headingkit/msg/TruthSensor",
         (
@@ -426,8 +478,10 @@ TOPICS: dict[str, Topic] = {
         _topic("/tf", "foxglove.FrameTransform", "attitude for Foxglove's 3-D panel (world ENU → base_link FLU)"),
         _topic("/log", "foxglove.Log", "warnings and errors the program reports"),
         _topic("/location", "foxglove.LocationFix", "position used for declination (configured or GNSS)"),
+        _topic("/gnss", "headingkit.Gnss", "GNSS course, speed, position and fix quality, per fix"),
         _topic("/truth/pose", "headingkit.TruthPose", "simulator ground truth attitude"),
         _topic("/truth/sensor", "headingkit.TruthSensor", "simulator ground truth sensor errors"),
+        _topic("/truth/gnss", "headingkit.TruthGnss", "simulator ground truth at each GNSS fix"),
     )
 }
 

@@ -12,6 +12,7 @@ import numpy as np
 from headingkit.conventions import FloatArray
 from headingkit.fusion.wmm import EarthField
 from headingkit.simulation.events import MagEvent
+from headingkit.simulation.gnss import SimulatedGnss
 from headingkit.simulation.sensors import SensorErrors
 
 
@@ -44,6 +45,7 @@ class SimulatedDrive:
         events: magnetic events, time-ordered.
         mounting: R_bs, 3×3 sensor → body rotation.
         scenario, seed, rate_hz: how it was made.
+        gnss: the GNSS receiver's fixes with their truth (:class:`SimulatedGnss`), or None without a receiver.
     """
 
     t: FloatArray
@@ -70,6 +72,7 @@ class SimulatedDrive:
     scenario: str
     seed: int
     rate_hz: float
+    gnss: SimulatedGnss | None = None
 
     def __len__(self) -> int:
         return int(self.t.shape[0])
@@ -167,7 +170,7 @@ class SimulatedDrive:
 
     def slice(self, start: int, stop: int) -> SimulatedDrive:
         """Samples ``start:stop`` (per-sample arrays sliced, metadata kept)."""
-        changes = {}
+        changes: dict[str, Any] = {}
         for f in dataclasses.fields(self):
             value = getattr(self, f.name)
             if (
@@ -177,4 +180,7 @@ class SimulatedDrive:
                 and f.name != "mounting"
             ):
                 changes[f.name] = value[start:stop]
+        if self.gnss is not None and len(self):
+            times = self.t[start:stop]
+            changes["gnss"] = self.gnss.between(float(times[0]), float(times[-1])) if times.size else None
         return dataclasses.replace(self, **changes)

@@ -82,6 +82,8 @@ def plan_drive(
     initial_rest_s: float = 4.0,
     max_lateral_acc: float = 3.0,
     dynamics: float = 1.0,
+    loop_speed_mps: tuple[float, float] = (4.0, 7.0),
+    straight_after_turn_s: tuple[float, float] | None = None,
 ) -> DrivePlan:
     """Plan a drive of ``duration_s``: rest, accelerate, cruise with turns, change speed, brake, stop, repeat.
 
@@ -93,6 +95,9 @@ def plan_drive(
         max_lateral_acc: upper bound of the lateral acceleration ``v·ψ'`` in turns, m/s².
         dynamics: factor on every planned acceleration (peak longitudinal 1.0–2.5 m/s², braking 1.5–3 m/s²,
             lateral 0.5–1 × ``max_lateral_acc``); < 1 gives gentler, longer manoeuvres with the same random draws.
+        loop_speed_mps: ``(low, high)`` of the speeds a calibration drive (``loops``) is driven at, m/s.
+        straight_after_turn_s: ``(low, high)``: after each turn drive straight for a uniform random time in this
+            range, s (a GNSS course needs straight driving); None (default): the turn fills the cruise.
     """
     speed, yaw = StepPlan(), StepPlan()
     bumps: list[float] = []
@@ -100,7 +105,7 @@ def plan_drive(
     direction = 1.0
     while t < duration_s:
         if v < 0.1:  # start off
-            target = rng.uniform(4.0, 7.0) if loops else rng.uniform(6.0, 16.0)
+            target = rng.uniform(*loop_speed_mps) if loops else rng.uniform(6.0, 16.0)
             t = _speed_change(speed, t, v, target, dynamics * rng.uniform(1.0, 2.5))
             v = target
         cruise = rng.uniform(5.0, 15.0)
@@ -115,6 +120,8 @@ def plan_drive(
             turn_s = max(3.0, SMOOTHERSTEP_PEAK_SLOPE * v * abs(angle) / a_lat)
             yaw.add(t + 0.5, turn_s, angle)
             cruise = max(cruise, turn_s + 1.0)
+            if straight_after_turn_s is not None:
+                cruise = turn_s + 0.5 + rng.uniform(*straight_after_turn_s)
         bumps.extend(t + rng.uniform(0.0, cruise, size=rng.poisson(cruise / 15.0)))
         t += cruise
         if rng.uniform() < (0.15 if loops else 0.25):  # brake to a stop, wait
@@ -122,7 +129,8 @@ def plan_drive(
             v = 0.0
             t += rng.uniform(2.0, 10.0)
         elif rng.uniform() < 0.5:
-            target = rng.uniform(4.0, 8.0) if loops else rng.uniform(5.0, 20.0)
+            low, high = loop_speed_mps
+            target = rng.uniform(low, high + 1.0) if loops else rng.uniform(5.0, 20.0)
             t = _speed_change(speed, t, v, target, dynamics * rng.uniform(1.0, 2.5))
             v = target
     return DrivePlan(

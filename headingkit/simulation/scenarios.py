@@ -10,6 +10,14 @@ Scenarios (default duration in brackets):
 * ``disturbance`` [120 s] — a drive with one 20 s disturbance of 0.3·H at 0.5 × duration.
 * ``tumble`` [120 s] — the sensor turned through every orientation at one place (sphere calibration data).
 * ``ground-calibration`` [240 s] — a slow drive of full 360°/720° circles in both directions (ground calibration).
+* ``mounting-error`` [300 s] — full circles both ways with straight stretches between them, the IMU mounted
+  :data:`MOUNTING_ERROR_DEG` off in yaw from the mounting the caller gives (what the vehicle config says), and a
+  GNSS receiver on the bus (5 Hz unless ``gnss_rate_hz`` says otherwise).
+* ``fast-laps`` [240 s] — laps of full circles both ways at 11–16 m/s with up to ~1.2 g lateral acceleration:
+  the accelerometer is no tilt reference in the turns.
+
+GNSS (``gnss_rate_hz``, 1–10 Hz): position, course and speed over ground with realistic noise
+(:mod:`headingkit.simulation.gnss`), truth included.
 
 Randomness is split into independent streams (plan, road, errors, noise, events) from one seed, so the same seed
 gives the same sensor errors whatever the duration.
@@ -22,11 +30,12 @@ from typing import Any
 
 import numpy as np
 
-from headingkit.conventions import FloatArray, quat_normalize, wrap_360, wrap_pi
+from headingkit.conventions import FloatArray, quat_normalize, rotation_z, wrap_360, wrap_pi
 from headingkit.errors import ConfigError
 from headingkit.fusion.wmm import EarthField, earth_field
 from headingkit.simulation.drive import SimulatedDrive
 from headingkit.simulation.events import MagEvent, apply_events
+from headingkit.simulation.gnss import simulate_gnss
 from headingkit.simulation.kinematics import inertial_truth, rotate_inverse
 from headingkit.simulation.profiles import Attitude, RoadShape, drive_attitude, plan_drive, tumble_attitude
 from headingkit.simulation.sensors import (
@@ -49,8 +58,15 @@ DEFAULT_DURATION_S: dict[str, float] = {
     "disturbance": 120.0,
     "tumble": 120.0,
     "ground-calibration": 240.0,
+    "mounting-error": 300.0,
+    "fast-laps": 240.0,
 }
 SCENARIOS: tuple[str, ...] = tuple(DEFAULT_DURATION_S)
+
+MOUNTING_ERROR_DEG = 3.0
+"""Yaw of the true IMU mounting relative to the given one in the ``mounting-error`` scenario, deg."""
+DEFAULT_GNSS_RATE_HZ: dict[str, float] = {"mounting-error": 5.0}
+"""Scenarios with a GNSS receiver on the bus by default, and its fix rate (Hz)."""
 
 
 def vehicle_errors(errors_seed: int = 0) -> SensorErrors:
@@ -102,8 +118,15 @@ def _attitude(
 ) -> Attitude:
     if scenario == "tumble":
         return tumble_attitude(n, rate_hz, np.random.default_rng(streams[0]))
-    loops = scenario == "ground-calibration"
-    plan = plan_drive(duration_s, np.random.default_rng(streams[0]), loops=loops, dynamics=dynamics)
+    rng = np.random.default_rng(streams[0])
+    if scenario == "mounting-error":
+        plan = plan_drive(duration_s, rng, loops=True, dynamics=dynamics, loop_speed_mps=(5.0, 9.0),
+                          straight_after_turn_s=(6.0, 14.0))  # fmt: skip
+    elif scenario == "fast-laps":
+        plan = plan_drive(duration_s, rng, loops=True, dynamics=dynamics, loop_speed_mps=(11.0, 15.0),
+                          max_lateral_acc=11.5)  # fmt: skip
+    else:
+        plan = plan_drive(duration_s, rng, loops=scenario == "ground-calibration", dynamics=dynamics)
     return drive_attitude(plan, n, rate_hz, np.random.default_rng(streams[1]), RoadShape())
 
 
@@ -120,6 +143,7 @@ def simulate(
     mounting: FloatArray | None = None,
     events: Sequence[MagEvent] | None = None,
     dynamics: float = 1.0,
+    gnss_rate_hz: float | None = None,
 ) -> SimulatedDrive:
     """Simulate a scenario and return samples with full truth.
 
@@ -133,10 +157,13 @@ def simulate(
             valid whatever the drive ``seed``); default: derived from ``seed``.
         location: (lat_deg, lon_deg, alt_m) for the WMM2025 earth field.
         decimal_year: WMM epoch (fixed for determinism).
-        mounting: R_bs, 3×3 rotation sensor → body (default identity: sensor axes = body FRD).
+        mounting: R_bs, 3×3 rotation sensor → body (default identity: sensor axes = body FRD). In the
+            ``mounting-error`` scenario the true mounting is this one turned by :data:`MOUNTING_ERROR_DEG` in yaw.
         events: magnetic events replacing the scenario's own.
         dynamics: factor on the drive's planned accelerations (0.2 – 2; 1 = default city/country driving with
             peaks of 2.5 m/s² longitudinal, 3 m/s² braking and lateral; 0.5 = gentle driving).
+        gnss_rate_hz: GNSS fix rate, 1–10 Hz; 0 = no receiver; None (default) = the scenario's default
+            (:data:`DEFAULT_GNSS_RATE_HZ`, otherwise none).
 
     Raises:
         ConfigError: unknown scenario, bad duration/rate/mounting.
@@ -153,8 +180,11 @@ def simulate(
     r_bs = np.eye(3) if mounting is None else np.asarray(mounting, dtype=float)
     if r_bs.shape != (3, 3) or not np.allclose(r_bs @ r_bs.T, np.eye(3), atol=1e-6) or np.linalg.det(r_bs) < 0:
         raise ConfigError("mounting must be a 3×3 proper rotation matrix (sensor → body)")
+    if scenario == "mounting-error":
+        r_bs = rotation_z(np.radians(MOUNTING_ERROR_DEG)) @ r_bs
+    gnss_hz = DEFAULT_GNSS_RATE_HZ.get(scenario, 0.0) if gnss_rate_hz is None else float(gnss_rate_hz)
 
-    streams = np.random.SeedSequence(int(seed)).spawn(6)  # plan, road, errors, noise, events, bias walk
+    streams = np.random.SeedSequence(int(seed)).spawn(7)  # plan, road, errors, noise, events, bias walk, GNSS
     field: EarthField = earth_field(*location, when=decimal_year)
     if errors is None:
         errors = (
@@ -185,6 +215,11 @@ def simulate(
     acc = measure_acc(truth.specific_force_body @ to_sensor.T, att.speed, errors, noise)
     mag = measure_mag((field_body + disturbance_body) @ to_sensor.T, hard_iron, errors, noise)
 
+    gnss = None
+    if gnss_hz:
+        gnss = simulate_gnss(t, att.velocity_ned, att.yaw, location=location, rate_hz=gnss_hz,
+                             rng=np.random.default_rng(streams[6]))  # fmt: skip
+
     q = quat_normalize(truth.quat_nb)
     # The Euler angles are the generating ones (|pitch| < 90° in every scenario), no need to convert back.
     roll, pitch = wrap_pi(att.roll), att.pitch
@@ -214,4 +249,5 @@ def simulate(
         scenario=scenario,
         seed=int(seed),
         rate_hz=float(rate_hz),
+        gnss=gnss,
     )

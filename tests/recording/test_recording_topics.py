@@ -60,6 +60,28 @@ def _extra_samples() -> list[tuple[str, dict]]:
         ("/log", {"timestamp": stamp(T_NS), "level": log_level("warning"), "message": "mag disturbed", "name": "hk"}),
         ("/location", location_fix(T_NS, 52.1, 4.3, 12.0)),
         (
+            "/gnss",
+            {
+                "timestamp": stamp(T_NS),
+                "course_deg": 271.5,
+                "speed_mps": 8.2,
+                "latitude_deg": 52.1,
+                "longitude_deg": 4.3,
+                "course_sigma_deg": 0.8,
+                "valid": True,
+            },
+        ),
+        (
+            "/truth/gnss",
+            {
+                "timestamp": stamp(T_NS),
+                "latitude_deg": 52.1,
+                "longitude_deg": 4.3,
+                "course_deg": 271.0,
+                "speed_mps": 8.1,
+            },
+        ),
+        (
             "/truth/sensor",
             {"timestamp": stamp(T_NS), "gyro_bias": [0.0, 1e-4, 0.0], "hard_iron": [1, 2, 3], "mag_disturbed": False},
         ),

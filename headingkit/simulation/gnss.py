@@ -1,0 +1,184 @@
+"""A GNSS receiver on the simulated vehicle: position, course and speed over ground at 1–10 Hz, with truth.
+
+The true track is the drive's NED velocity integrated from the start location (a local tangent plane: north and
+east metres to latitude and longitude with the WGS 84 radii of curvature; exact enough over a drive). The
+receiver's errors:
+
+* position: a first-order Gauss–Markov error per horizontal axis (σ ``position_sigma_m``, correlation time
+  ``position_tau_s``: the slowly wandering error of an autonomous fix) plus white noise ``position_white_m``, so
+  the error is about 0.5–2 m as for an automotive receiver without corrections;
+* velocity: white noise ``velocity_sigma_mps`` per horizontal axis on the true velocity (Doppler velocity is far
+  better than differenced positions). Course and speed over ground are the direction and norm of the noisy
+  velocity, so the course noise is ``≈ σ_v / v``: it grows as the vehicle slows and is meaningless at rest.
+
+No sideslip is modelled: the simulated body always points along its velocity, so the true course is the true
+heading whenever the vehicle moves forward.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.signal import lfilter
+
+from headingkit.conventions import FloatArray
+from headingkit.errors import ConfigError
+
+WGS84_A = 6378137.0
+"""Semi-major axis, m."""
+WGS84_E2 = 6.69437999014e-3
+"""First eccentricity squared."""
+
+MIN_RATE_HZ, MAX_RATE_HZ = 1.0, 10.0
+"""Fix rates a receiver offers."""
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class GnssErrors:
+    """Errors of the simulated receiver (see module docstring).
+
+    Attributes:
+        position_sigma_m: σ of the slowly wandering position error per horizontal axis, m (default 1.0).
+        position_tau_s: its correlation time, s (default 60).
+        position_white_m: white position noise per horizontal axis, m (default 0.3).
+        velocity_sigma_mps: white velocity noise per horizontal axis, m/s (default 0.05).
+    """
+
+    position_sigma_m: float = 1.0
+    position_tau_s: float = 60.0
+    position_white_m: float = 0.3
+    velocity_sigma_mps: float = 0.05
+
+    def __post_init__(self) -> None:
+        for name in ("position_sigma_m", "position_white_m", "velocity_sigma_mps"):
+            value = getattr(self, name)
+            if not (np.isfinite(value) and 0.0 <= value <= 100.0):
+                raise ConfigError(f"GnssErrors.{name} (={value}) must be in [0, 100]")
+        if not (np.isfinite(self.position_tau_s) and 0.1 <= self.position_tau_s <= 1e5):
+            raise ConfigError(f"GnssErrors.position_tau_s (={self.position_tau_s}) must be in [0.1, 1e5] s")
+
+
+@dataclass(frozen=True, slots=True, kw_only=True, eq=False)
+class SimulatedGnss:
+    """M receiver fixes with their truth.
+
+    Attributes:
+        t: (M,) fix times, s (on the drive's clock; each is also an IMU sample time).
+        latitude_deg, longitude_deg: (M,) measured position, deg.
+        course_deg: (M,) measured course over ground, deg clockwise from true north, [0, 360).
+        speed_mps: (M,) measured speed over ground, m/s.
+        true_latitude_deg, true_longitude_deg, true_course_deg, true_speed_mps: (M,) the truth (the true course is
+            the direction of the true velocity, i.e. the true heading when moving forward; at rest it is the
+            heading).
+        rate_hz: fix rate, Hz. errors: the receiver's :class:`GnssErrors`.
+    """
+
+    t: FloatArray
+    latitude_deg: FloatArray
+    longitude_deg: FloatArray
+    course_deg: FloatArray
+    speed_mps: FloatArray
+    true_latitude_deg: FloatArray
+    true_longitude_deg: FloatArray
+    true_course_deg: FloatArray
+    true_speed_mps: FloatArray
+    rate_hz: float
+    errors: GnssErrors
+
+    def __len__(self) -> int:
+        return int(self.t.shape[0])
+
+    def between(self, t_start: float, t_end: float) -> SimulatedGnss:
+        """The fixes with ``t_start ≤ t ≤ t_end`` (s)."""
+        keep = (self.t >= t_start) & (self.t <= t_end)
+        arrays = {
+            name: getattr(self, name)[keep]
+            for name in (
+                "t",
+                "latitude_deg",
+                "longitude_deg",
+                "course_deg",
+                "speed_mps",
+                "true_latitude_deg",
+                "true_longitude_deg",
+                "true_course_deg",
+                "true_speed_mps",
+            )
+        }
+        return SimulatedGnss(**arrays, rate_hz=self.rate_hz, errors=self.errors)
+
+
+def radii_of_curvature(lat_deg: float) -> tuple[float, float]:
+    """Meridian and prime-vertical radii of curvature (m) of WGS 84 at latitude ``lat_deg``."""
+    s2 = np.sin(np.radians(lat_deg)) ** 2
+    w = np.sqrt(1.0 - WGS84_E2 * s2)
+    return WGS84_A * (1.0 - WGS84_E2) / w**3, WGS84_A / w
+
+
+def simulate_gnss(
+    t: FloatArray,
+    velocity_ned: FloatArray,
+    yaw_rad: FloatArray,
+    *,
+    location: tuple[float, float, float],
+    rate_hz: float,
+    rng: np.random.Generator,
+    errors: GnssErrors | None = None,
+) -> SimulatedGnss:
+    """Fixes at ``rate_hz`` along a drive.
+
+    Args:
+        t: (N,) IMU sample times, s, starting at 0, uniform.
+        velocity_ned: (N, 3) true velocity, m/s.
+        yaw_rad: (N,) true heading (from true north), rad: the true course at rest.
+        location: (lat_deg, lon_deg, alt_m) of the start.
+        rate_hz: fix rate, 1–10 Hz.
+        rng: the receiver's random stream.
+        errors: :class:`GnssErrors` (defaults if None).
+    """
+    if not (np.isfinite(rate_hz) and MIN_RATE_HZ <= rate_hz <= MAX_RATE_HZ):
+        raise ConfigError(f"gnss rate (={rate_hz}) must be in [{MIN_RATE_HZ:g}, {MAX_RATE_HZ:g}] Hz")
+    e = errors or GnssErrors()
+    dt_imu = float(t[1] - t[0]) if t.size > 1 else 1.0
+    # Displacement north/east by the trapezoidal rule, then the fix instants (IMU samples nearest k / rate).
+    step = 0.5 * (velocity_ned[1:, :2] + velocity_ned[:-1, :2]) * dt_imu
+    north_east = np.vstack([np.zeros((1, 2)), np.cumsum(step, axis=0)])
+    fix_t = np.arange(0.0, float(t[-1]) + 1e-9, 1.0 / rate_hz)
+    k = np.clip(np.rint(fix_t / dt_imu).astype(np.int64), 0, t.size - 1)
+    k = np.unique(k)
+    m = k.size
+    lat0, lon0 = location[0], location[1]
+    r_m, r_n = radii_of_curvature(lat0)
+    to_lat = np.degrees(1.0 / r_m)
+    to_lon = np.degrees(1.0 / (r_n * np.cos(np.radians(lat0))))
+    true_lat = lat0 + north_east[k, 0] * to_lat
+    true_lon = lon0 + north_east[k, 1] * to_lon
+    v_true = velocity_ned[k, :2]
+    speed_true = np.hypot(v_true[:, 0], v_true[:, 1])
+    moving = speed_true > 1e-6
+    course_true = np.where(moving, np.arctan2(v_true[:, 1], v_true[:, 0]), yaw_rad[k])
+
+    # Position error: Gauss–Markov (exact discretisation) + white noise.
+    dt_fix = 1.0 / rate_hz
+    phi = np.exp(-dt_fix / e.position_tau_s)
+    start = rng.normal(0.0, e.position_sigma_m, size=2)
+    drive = rng.normal(0.0, e.position_sigma_m * np.sqrt(1.0 - phi**2), size=(m, 2))
+    drive[0] = 0.0
+    # w_i = φ w_{i−1} + d_i, started in the stationary distribution
+    wander, _ = lfilter([1.0], [1.0, -phi], drive, axis=0, zi=start[None, :])
+    pos_err = wander + rng.normal(0.0, e.position_white_m, size=(m, 2))
+    v_meas = v_true + rng.normal(0.0, e.velocity_sigma_mps, size=(m, 2))
+    return SimulatedGnss(
+        t=t[k].astype(float),
+        latitude_deg=true_lat + pos_err[:, 0] * to_lat,
+        longitude_deg=true_lon + pos_err[:, 1] * to_lon,
+        course_deg=np.degrees(np.arctan2(v_meas[:, 1], v_meas[:, 0])) % 360.0,
+        speed_mps=np.hypot(v_meas[:, 0], v_meas[:, 1]),
+        true_latitude_deg=true_lat,
+        true_longitude_deg=true_lon,
+        true_course_deg=np.degrees(course_true) % 360.0,
+        true_speed_mps=speed_true,
+        rate_hz=float(rate_hz),
+        errors=e,
+    )
