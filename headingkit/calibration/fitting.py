@@ -23,6 +23,7 @@ from headingkit.calibration.refine import Refined, refine, robust_sigma, unpack
 from headingkit.calibration.result import FIT_MODELS, Calibration
 from headingkit.conventions import FloatArray
 from headingkit.errors import CalibrationError, ConfigError, InputError
+from headingkit.ranges import check_range
 
 _SPHERE_MODELS = ("offset", "diag", "full")
 
@@ -89,32 +90,27 @@ class FitSettings:
     outlier_sigma: float = 5.0
 
     def __post_init__(self) -> None:
-        _check("min_samples", self.min_samples, 10, 10**9)
-        _check("planar_ratio", self.planar_ratio, 0.0, 1.0)
-        _check("max_condition", self.max_condition, 1.0, 1e6)
-        _check("max_jacobian_condition", self.max_jacobian_condition, 1.0, 1e16)
-        _check("max_offset_ratio", self.max_offset_ratio, 0.0, 1e6)
-        _check("max_offset", self.max_offset, 0.0, 1e12)
-        _check("min_coverage", self.min_coverage, 0.0, 1.0)
-        _check("misfit_bic", self.misfit_bic, 0.0, 1e9)
-        _check("max_heading_error_deg", self.max_heading_error_deg, 0.0, 180.0)
-        _check("min_azimuth_coverage", self.min_azimuth_coverage, 0.0, 1.0)
-        _check("max_planar_residual", self.max_planar_residual, 0.0, 1.0)
-        _check("loss_scale_sigma", self.loss_scale_sigma, 0.5, 100.0)
-        _check("outlier_sigma", self.outlier_sigma, 1.0, 1000.0)
+        check_range("FitSettings", "min_samples", self.min_samples, 10, 10**9, integer=True)
+        check_range("FitSettings", "planar_ratio", self.planar_ratio, 0.0, 1.0)
+        check_range("FitSettings", "max_condition", self.max_condition, 1.0, 1e6)
+        check_range("FitSettings", "max_jacobian_condition", self.max_jacobian_condition, 1.0, 1e16)
+        check_range("FitSettings", "max_offset_ratio", self.max_offset_ratio, 0.0, 1e6)
+        check_range("FitSettings", "max_offset", self.max_offset, 0.0, 1e12)
+        check_range("FitSettings", "min_coverage", self.min_coverage, 0.0, 1.0)
+        check_range("FitSettings", "misfit_bic", self.misfit_bic, 0.0, 1e9)
+        check_range("FitSettings", "max_heading_error_deg", self.max_heading_error_deg, 0.0, 180.0)
+        check_range("FitSettings", "min_azimuth_coverage", self.min_azimuth_coverage, 0.0, 1.0)
+        check_range("FitSettings", "max_planar_residual", self.max_planar_residual, 0.0, 1.0)
+        check_range("FitSettings", "loss_scale_sigma", self.loss_scale_sigma, 0.5, 100.0)
+        check_range("FitSettings", "outlier_sigma", self.outlier_sigma, 1.0, 1000.0)
         if self.ground_convention not in ("auto", "lower", "symmetric"):
             raise ConfigError(f"ground_convention (={self.ground_convention!r}) must be 'auto', 'lower' or 'symmetric'")
-        _check("max_acc_deviation", self.max_acc_deviation, 0.0, 1.0)
-        _check("min_attitude_coverage", self.min_attitude_coverage, 0.0, 1.0)
-        _check("max_vertical_gain_ratio", self.max_vertical_gain_ratio, 1.0, 100.0)
+        check_range("FitSettings", "max_acc_deviation", self.max_acc_deviation, 0.0, 1.0)
+        check_range("FitSettings", "min_attitude_coverage", self.min_attitude_coverage, 0.0, 1.0)
+        check_range("FitSettings", "max_vertical_gain_ratio", self.max_vertical_gain_ratio, 1.0, 100.0)
         fr = self.field_range
         if fr and not (len(fr) == 2 and 0.0 <= fr[0] < fr[1]):
             raise ConfigError(f"field_range (={fr!r}) must be () or (low, high) with 0 ≤ low < high")
-
-
-def _check(name: str, value: float, low: float, high: float) -> None:
-    if not (low <= value <= high):
-        raise ConfigError(f"{name} (={value}) must be in [{low}, {high}]")
 
 
 # ------------------------------------------------------------------------------------------------ inputs

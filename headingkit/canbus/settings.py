@@ -22,6 +22,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from headingkit.errors import ConfigError
+from headingkit.ranges import check_range
 
 DEFAULT_DBC_PATH = Path(__file__).resolve().parents[1] / "configs" / "dbc" / "headingkit_imu.dbc"
 """The shipped DBC (``configs/dbc/``, installed with the package as ``headingkit/configs``)."""
@@ -62,11 +63,6 @@ PROFILES = ("dbc", "j1939")
 J1939_AXES = ("flu", "frd")
 
 
-def _check_range(owner: str, name: str, value: float, lo: float, hi: float) -> None:
-    if not (isinstance(value, int | float) and math.isfinite(value) and lo <= value <= hi):
-        raise ConfigError(f"{owner}.{name} (={value!r}) must be in [{lo}, {hi}]")
-
-
 @dataclass(frozen=True, slots=True, kw_only=True)
 class SignalMapping:
     """Where one sensor's three axes live in the DBC and how to convert them.
@@ -95,7 +91,7 @@ class SignalMapping:
             raise ConfigError(f"SignalMapping.unit (={self.unit!r}) must be one of {', '.join(UNIT_FACTORS)}")
         if len(self.scale) != 3 or not all(math.isfinite(s) and s != 0.0 for s in self.scale):
             raise ConfigError(f"SignalMapping.scale (={self.scale!r}) must be three finite non-zero numbers")
-        _check_range("SignalMapping", "timeout_ms", self.timeout_ms, 1.0, 10_000.0)
+        check_range("SignalMapping", "timeout_ms", self.timeout_ms, 1.0, 10_000.0)
         object.__setattr__(self, "signals", tuple(self.signals))
         object.__setattr__(self, "scale", tuple(float(s) for s in self.scale))
 
@@ -138,7 +134,7 @@ class SpeedMapping:
             raise ConfigError(f"SpeedMapping.unit (={self.unit!r}) must be one of {', '.join(SPEED_UNITS)}")
         if not (isinstance(self.scale, int | float) and math.isfinite(self.scale) and self.scale != 0.0):
             raise ConfigError(f"SpeedMapping.scale (={self.scale!r}) must be a finite non-zero number")
-        _check_range("SpeedMapping", "timeout_ms", self.timeout_ms, 1.0, 10_000.0)
+        check_range("SpeedMapping", "timeout_ms", self.timeout_ms, 1.0, 10_000.0)
         object.__setattr__(self, "scale", float(self.scale))
 
     @property
@@ -292,14 +288,14 @@ class CanSettings:
             raise ConfigError(f"CanSettings.profile (={self.profile!r}) must be one of {', '.join(PROFILES)}")
         if self.j1939_axes not in J1939_AXES:
             raise ConfigError(f"CanSettings.j1939_axes (={self.j1939_axes!r}) must be one of {', '.join(J1939_AXES)}")
-        _check_range("CanSettings", "bitrate", self.bitrate, 10_000, 8_000_000)
-        _check_range("CanSettings", "max_gyro_rad_s", self.max_gyro_rad_s, 0.1, 1000.0)
-        _check_range("CanSettings", "max_acc", self.max_acc, 1.0, 10_000.0)
-        _check_range("CanSettings", "max_mag_ut", self.max_mag_ut, 1.0, 1e6)
-        _check_range("CanSettings", "max_speed_mps", self.max_speed_mps, 1.0, 1000.0)
-        _check_range("CanSettings", "reconnect_max_s", self.reconnect_max_s, 0.01, 600.0)
-        _check_range("CanSettings", "queue_size", self.queue_size, 10, 10_000_000)
-        _check_range("CanSettings", "receive_batch_ms", self.receive_batch_ms, 0.0, 1000.0)
+        check_range("CanSettings", "bitrate", self.bitrate, 10_000, 8_000_000, integer=True)
+        check_range("CanSettings", "max_gyro_rad_s", self.max_gyro_rad_s, 0.1, 1000.0)
+        check_range("CanSettings", "max_acc", self.max_acc, 1.0, 10_000.0)
+        check_range("CanSettings", "max_mag_ut", self.max_mag_ut, 1.0, 1e6)
+        check_range("CanSettings", "max_speed_mps", self.max_speed_mps, 1.0, 1000.0)
+        check_range("CanSettings", "reconnect_max_s", self.reconnect_max_s, 0.01, 600.0)
+        check_range("CanSettings", "queue_size", self.queue_size, 10, 10_000_000, integer=True)
+        check_range("CanSettings", "receive_batch_ms", self.receive_batch_ms, 0.0, 1000.0)
         if self.mag is None:
             object.__setattr__(self, "mag", default_mag(self.profile))
         for name in ("gyro", "accel", "mag"):
@@ -356,10 +352,8 @@ class CanOutputSettings:
     rate_of_turn: bool = True
 
     def __post_init__(self) -> None:
-        _check_range("CanOutputSettings", "source_address", self.source_address, 0, 253)
-        if not isinstance(self.source_address, int):
-            raise ConfigError(f"CanOutputSettings.source_address (={self.source_address!r}) must be an integer")
-        _check_range("CanOutputSettings", "rate_hz", self.rate_hz, 0.1, 100.0)
-        _check_range("CanOutputSettings", "priority", self.priority, 0, 7)
+        check_range("CanOutputSettings", "source_address", self.source_address, 0, 253, integer=True)
+        check_range("CanOutputSettings", "rate_hz", self.rate_hz, 0.1, 100.0)
+        check_range("CanOutputSettings", "priority", self.priority, 0, 7, integer=True)
         if self.reference not in ("true", "magnetic"):
             raise ConfigError(f"CanOutputSettings.reference (={self.reference!r}) must be 'true' or 'magnetic'")

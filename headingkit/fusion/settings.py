@@ -11,14 +11,7 @@ from dataclasses import dataclass, fields
 
 from headingkit.errors import ConfigError
 from headingkit.fusion.wmm import EarthField, earth_field
-
-
-def _check(name: str, value: float, low: float, high: float, *, low_open: bool = False) -> None:
-    ok = math.isfinite(value) or (high == math.inf and value == math.inf)
-    ok = ok and (value > low if low_open else value >= low) and value <= high
-    if not ok:
-        bracket = "(" if low_open else "["
-        raise ConfigError(f"FusionSettings.{name} (={value!r}) must be in {bracket}{low}, {high}]")
+from headingkit.ranges import check_range
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
@@ -196,16 +189,12 @@ class FusionSettings:
         for f in fields(self):
             value = getattr(self, f.name)
             if f.name == "max_block_samples":
-                if not isinstance(value, int) or isinstance(value, bool) or not 1 <= value <= 100_000:
-                    raise ConfigError(f"FusionSettings.max_block_samples (={value!r}) must be an int in [1, 100000]")
-                continue
-            if f.name in ranges:
-                if not isinstance(value, int | float) or isinstance(value, bool):
-                    raise ConfigError(f"FusionSettings.{f.name} (={value!r}) must be a number")
+                check_range("FusionSettings", f.name, value, 1, 100_000, integer=True)
+            elif f.name in ranges:
                 low, high, low_open = ranges[f.name]
-                _check(f.name, float(value), low, high, low_open=low_open)
+                check_range("FusionSettings", f.name, value, low, high, low_open=low_open)
         if self.declination_deg is not None:
-            _check("declination_deg", float(self.declination_deg), -180.0, 180.0)
+            check_range("FusionSettings", "declination_deg", self.declination_deg, -180.0, 180.0)
         has_lat, has_lon = self.latitude_deg is not None, self.longitude_deg is not None
         if has_lat != has_lon:
             raise ConfigError("FusionSettings: latitude_deg and longitude_deg must be given together")
@@ -214,8 +203,8 @@ class FusionSettings:
                 "FusionSettings: give either declination_deg (fixed) or latitude_deg/longitude_deg (WMM), not both"
             )
         if has_lat:
-            _check("latitude_deg", float(self.latitude_deg), -90.0, 90.0)  # type: ignore[arg-type]
-            _check("longitude_deg", float(self.longitude_deg), -180.0, 180.0)  # type: ignore[arg-type]
+            check_range("FusionSettings", "latitude_deg", self.latitude_deg, -90.0, 90.0)
+            check_range("FusionSettings", "longitude_deg", self.longitude_deg, -180.0, 180.0)
 
     def earth_field(self) -> EarthField | None:
         """WMM2025 field at the configured location (None without one). Raises InputError outside validity."""

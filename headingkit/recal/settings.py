@@ -7,17 +7,10 @@ requires the level to stay high for ``persist_s``. A hand-held sensor (BROAD) us
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, fields
 
 from headingkit.errors import ConfigError
-
-
-def _check_range(name: str, value: float, lo: float, hi: float, *, lo_open: bool = False) -> None:
-    ok = (value > lo if lo_open else value >= lo) and value <= hi and math.isfinite(value)
-    if not ok:
-        left = "(" if lo_open else "["
-        raise ConfigError(f"recalibration setting {name} (={value!r}) must be in {left}{lo}, {hi}]")
+from headingkit.ranges import check_range
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
@@ -136,52 +129,51 @@ class RecalSettings:
     rollback_margin: float = 0.0
 
     def __post_init__(self) -> None:
+        integers = {f.name for f in fields(self) if f.type in ("int", int)}
         for f in fields(self):
             value = getattr(self, f.name)
-            if f.type in ("bool", bool):
-                if not isinstance(value, bool):
-                    raise ConfigError(f"recalibration setting {f.name} (={value!r}) must be true or false")
-            elif f.type in ("int", int):
-                if isinstance(value, bool) or not isinstance(value, int):
-                    raise ConfigError(f"recalibration setting {f.name} (={value!r}) must be an integer")
-            elif isinstance(value, bool) or not isinstance(value, int | float):
-                raise ConfigError(f"recalibration setting {f.name} (={value!r}) must be a number")
-        _check_range("monitor_rate_hz", self.monitor_rate_hz, 0.0, 10_000.0)
-        _check_range("level_window_s", self.level_window_s, 0.0, 3600.0, lo_open=True)
-        _check_range("short_window_s", self.short_window_s, 0.0, self.level_window_s, lo_open=True)
-        _check_range("min_window_samples", self.min_window_samples, 3, 100_000)
-        _check_range("norm_sigma_floor", self.norm_sigma_floor, 0.0, 1.0, lo_open=True)
-        _check_range("dip_sigma_floor_deg", self.dip_sigma_floor_deg, 0.0, 45.0, lo_open=True)
-        _check_range("dip_learn_window_s", self.dip_learn_window_s, 0.0, 86_400.0, lo_open=True)
-        _check_range("threshold_sigmas", self.threshold_sigmas, 0.0, 100.0, lo_open=True)
-        _check_range("min_norm_shift", self.min_norm_shift, 0.0, 1.0)
-        _check_range("min_dip_shift_deg", self.min_dip_shift_deg, 0.0, 90.0)
-        _check_range("heading_sigma_floor_deg", self.heading_sigma_floor_deg, 0.0, 45.0, lo_open=True)
-        _check_range("min_heading_shift_deg", self.min_heading_shift_deg, 0.0, 180.0)
-        _check_range("persist_s", self.persist_s, 0.0, 3600.0, lo_open=True)
-        _check_range("clear_s", self.clear_s, 0.0, 86_400.0, lo_open=True)
-        _check_range("direction_bands", self.direction_bands, 2, 90)
-        _check_range("bin_capacity", self.bin_capacity, 1, 10_000)
-        _check_range("min_bin_samples", self.min_bin_samples, 1, self.bin_capacity)
-        _check_range("ring_sectors", self.ring_sectors, 4, 360)
-        _check_range("sample_interval_s", self.sample_interval_s, 0.0, 3600.0)
-        _check_range("buffer_max_age_s", self.buffer_max_age_s, 0.0, 86_400.0, lo_open=True)
-        _check_range("holdout_every", self.holdout_every, 2, 100)
-        _check_range("min_sphere_coverage", self.min_sphere_coverage, 0.0, 1.0, lo_open=True)
-        _check_range("min_ring_coverage", self.min_ring_coverage, 0.0, 1.0, lo_open=True)
-        _check_range("ring_max_tilt_deg", self.ring_max_tilt_deg, 0.0, 180.0)
-        _check_range("min_fit_samples", self.min_fit_samples, 10, 1_000_000)
-        _check_range("min_collect_s", self.min_collect_s, 0.0, 86_400.0)
-        _check_range("retry_interval_s", self.retry_interval_s, 0.0, 86_400.0)
-        _check_range("candidate_eval_s", self.candidate_eval_s, 0.0, 3600.0)
-        _check_range("improvement_margin", self.improvement_margin, 0.0, 0.99)
-        _check_range("confirm_score", self.confirm_score, 0.0, 1000.0)
-        _check_range("max_expected_heading_error_deg", self.max_expected_heading_error_deg, 0.0, 90.0, lo_open=True)
-        _check_range("max_fit_residual", self.max_fit_residual, 0.0, 1.0, lo_open=True)
-        _check_range("max_field_strength_error", self.max_field_strength_error, 0.0, 1.0, lo_open=True)
-        _check_range("max_dip_error_deg", self.max_dip_error_deg, 0.0, 90.0, lo_open=True)
-        _check_range("max_hard_iron_change", self.max_hard_iron_change, 0.0, 100.0, lo_open=True)
-        _check_range("max_soft_iron_change", self.max_soft_iron_change, 0.0, 10.0, lo_open=True)
-        _check_range("max_rotation_change_deg", self.max_rotation_change_deg, 0.0, 180.0, lo_open=True)
-        _check_range("probation_s", self.probation_s, 0.0, 86_400.0)
-        _check_range("rollback_margin", self.rollback_margin, 0.0, 10.0)
+            if f.type in ("bool", bool) and not isinstance(value, bool):
+                raise ConfigError(f"RecalSettings.{f.name} (={value!r}) must be true or false")
+
+        def check(name: str, lo: float, hi: float, *, lo_open: bool = False) -> None:
+            check_range("RecalSettings", name, getattr(self, name), lo, hi, low_open=lo_open, integer=name in integers)
+
+        check("monitor_rate_hz", 0.0, 10_000.0)
+        check("level_window_s", 0.0, 3600.0, lo_open=True)
+        check("short_window_s", 0.0, self.level_window_s, lo_open=True)
+        check("min_window_samples", 3, 100_000)
+        check("norm_sigma_floor", 0.0, 1.0, lo_open=True)
+        check("dip_sigma_floor_deg", 0.0, 45.0, lo_open=True)
+        check("dip_learn_window_s", 0.0, 86_400.0, lo_open=True)
+        check("threshold_sigmas", 0.0, 100.0, lo_open=True)
+        check("min_norm_shift", 0.0, 1.0)
+        check("min_dip_shift_deg", 0.0, 90.0)
+        check("heading_sigma_floor_deg", 0.0, 45.0, lo_open=True)
+        check("min_heading_shift_deg", 0.0, 180.0)
+        check("persist_s", 0.0, 3600.0, lo_open=True)
+        check("clear_s", 0.0, 86_400.0, lo_open=True)
+        check("direction_bands", 2, 90)
+        check("bin_capacity", 1, 10_000)
+        check("min_bin_samples", 1, self.bin_capacity)
+        check("ring_sectors", 4, 360)
+        check("sample_interval_s", 0.0, 3600.0)
+        check("buffer_max_age_s", 0.0, 86_400.0, lo_open=True)
+        check("holdout_every", 2, 100)
+        check("min_sphere_coverage", 0.0, 1.0, lo_open=True)
+        check("min_ring_coverage", 0.0, 1.0, lo_open=True)
+        check("ring_max_tilt_deg", 0.0, 180.0)
+        check("min_fit_samples", 10, 1_000_000)
+        check("min_collect_s", 0.0, 86_400.0)
+        check("retry_interval_s", 0.0, 86_400.0)
+        check("candidate_eval_s", 0.0, 3600.0)
+        check("improvement_margin", 0.0, 0.99)
+        check("confirm_score", 0.0, 1000.0)
+        check("max_expected_heading_error_deg", 0.0, 90.0, lo_open=True)
+        check("max_fit_residual", 0.0, 1.0, lo_open=True)
+        check("max_field_strength_error", 0.0, 1.0, lo_open=True)
+        check("max_dip_error_deg", 0.0, 90.0, lo_open=True)
+        check("max_hard_iron_change", 0.0, 100.0, lo_open=True)
+        check("max_soft_iron_change", 0.0, 10.0, lo_open=True)
+        check("max_rotation_change_deg", 0.0, 180.0, lo_open=True)
+        check("probation_s", 0.0, 86_400.0)
+        check("rollback_margin", 0.0, 10.0)

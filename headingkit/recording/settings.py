@@ -6,6 +6,7 @@ import math
 from dataclasses import dataclass
 
 from headingkit.errors import ConfigError
+from headingkit.ranges import check_range
 
 __all__ = ["COMPRESSIONS", "FSYNC_POLICIES", "RecordingSettings"]
 
@@ -52,17 +53,14 @@ class RecordingSettings:
     def __post_init__(self) -> None:
         if not isinstance(self.directory, str) or not self.directory.strip():
             raise ConfigError(f"recording.directory (={self.directory!r}) must be a non-empty path string")
-        _check_range("max_file_size_mb", self.max_file_size_mb, 0.0, math.inf, "0 (off) or > 0")
-        _check_range("max_duration_s", self.max_duration_s, 0.0, math.inf, "0 (off) or > 0")
-        _check_range("chunk_flush_interval_s", self.chunk_flush_interval_s, 0.0, 60.0, "(0, 60]", open_low=True)
-        if isinstance(self.chunk_size_kb, bool) or not isinstance(self.chunk_size_kb, int):
-            raise ConfigError(f"recording.chunk_size_kb (={self.chunk_size_kb!r}) must be an integer in [16, 65536]")
-        _check_range("chunk_size_kb", self.chunk_size_kb, 16, 65536, "[16, 65536]")
+        owner = "RecordingSettings"
+        check_range(owner, "max_file_size_mb", self.max_file_size_mb, 0.0, math.inf, high_open=True, note=" (0 = off)")
+        check_range(owner, "max_duration_s", self.max_duration_s, 0.0, math.inf, high_open=True, note=" (0 = off)")
+        check_range(owner, "chunk_flush_interval_s", self.chunk_flush_interval_s, 0, 60, low_open=True)
+        check_range(owner, "chunk_size_kb", self.chunk_size_kb, 16, 65536, integer=True)
         if self.compression not in COMPRESSIONS:
             raise ConfigError(f"recording.compression (={self.compression!r}) must be one of {', '.join(COMPRESSIONS)}")
-        if isinstance(self.zstd_level, bool) or not isinstance(self.zstd_level, int):
-            raise ConfigError(f"recording.zstd_level (={self.zstd_level!r}) must be an integer in [1, 19]")
-        _check_range("zstd_level", self.zstd_level, 1, 19, "[1, 19]")
+        check_range(owner, "zstd_level", self.zstd_level, 1, 19, integer=True)
         if self.fsync not in FSYNC_POLICIES:
             raise ConfigError(f"recording.fsync (={self.fsync!r}) must be one of {', '.join(FSYNC_POLICIES)}")
 
@@ -80,10 +78,3 @@ class RecordingSettings:
     def flush_interval_ns(self) -> int:
         """Chunk flush interval in ns."""
         return int(self.chunk_flush_interval_s * 1e9)
-
-
-def _check_range(name: str, value: object, low: float, high: float, allowed: str, *, open_low: bool = False) -> None:
-    if isinstance(value, bool) or not isinstance(value, int | float) or math.isnan(value):
-        raise ConfigError(f"recording.{name} (={value!r}) must be a number in {allowed}")
-    if value < low or value > high or (open_low and value == low):
-        raise ConfigError(f"recording.{name} (={value!r}) must be in {allowed}")
