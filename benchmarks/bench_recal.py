@@ -56,8 +56,8 @@ def hard_iron_row(seed: int) -> dict[str, float]:
         drive.t, drive.gyr, drive.acc, drive.mag - (drive.hard_iron - drive.hard_iron[0]), calibration=cal0
     )
     t0 = drive.events[0].t_start_s
-    trig = next((e["t"] for e in run.events if e["kind"] == "triggered"), float("nan"))
-    acc = next((e["t"] for e in run.events if e["kind"] == "accepted"), float("nan"))
+    trig = next((e.t for e in run.events if e.kind == "triggered"), float("nan"))
+    acc = next((e.t for e in run.events if e.kind == "accepted"), float("nan"))
     err = heading_error_deg(run.heading.heading_deg, drive.heading_deg)
     err_off = heading_error_deg(off.heading.heading_deg, drive.heading_deg)
     err_or = heading_error_deg(oracle.heading_deg, drive.heading_deg)
@@ -92,7 +92,7 @@ def false_triggers(seed: int, hours: float) -> tuple[int, float]:
     run = run_with_recalibration(
         drive.t, drive.gyr, drive.acc, drive.mag, calibration=truth_calibration(drive), earth_field=drive.field
     )
-    return sum(e["kind"] == "triggered" for e in run.events), hours
+    return sum(e.kind == "triggered" for e in run.events), hours
 
 
 def broad() -> tuple[float, float, list[str]]:
@@ -108,7 +108,7 @@ def broad() -> tuple[float, float, list[str]]:
         run = run_with_recalibration(trial.t, trial.gyr, trial.acc, trial.mag, calibration=cal0, settings=s)
         out[enabled] = fh.broad_errors_deg(fh.q_nb_to_sensor_enu(run.heading.quat), trial.ref_enu, trial.movement)[1]
         if enabled:
-            kinds = [f"{e['t']:.0f}s {e['kind']}" for e in run.events]
+            kinds = [f"{e.t:.0f}s {e.kind}" for e in run.events]
     return out[False], out[True], kinds
 
 

@@ -23,13 +23,14 @@ from pathlib import Path
 
 from headingkit.calibration import Calibration
 from headingkit.canbus import drive_frames, frames_to_columns
-from headingkit.commands.run import simulation_epoch
 from headingkit.config import load_config
 from headingkit.offline import load_drive, replay
-from headingkit.pipeline import Pipeline, data_decimal_year
+from headingkit.pipeline import Pipeline
 from headingkit.recording import Recorder, RecordingSettings, read_tables
 from headingkit.session import TruthWriter
 from headingkit.simulation import simulate
+from headingkit.sources import simulation_epoch
+from headingkit.vehicle import data_decimal_year
 
 REPO = Path(__file__).resolve().parents[1]
 

@@ -13,79 +13,38 @@ mounting that is the sensor frame): ``h_cal = rotation @ soft_iron @ (R_bs h_sen
 from __future__ import annotations
 
 import dataclasses
-import datetime as _dt
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from headingkit.calibration import Calibration
 from headingkit.config import VehicleConfig
 from headingkit.conventions import FloatArray
-from headingkit.errors import CalibrationError, ConfigError, InputError
+from headingkit.errors import InputError
 from headingkit.fusion.filter import HeadingFilter
 from headingkit.fusion.result import HeadingResult
 from headingkit.fusion.settings import FusionSettings
-from headingkit.fusion.wmm import EarthField, decimal_year, earth_field
+from headingkit.fusion.wmm import EarthField
 from headingkit.recal.batch import RecalRun, run_with_recalibration
+from headingkit.recal.events import CalibrationEvent, EventKind, RecalState, calibration_params
 from headingkit.recal.recalibrator import Recalibrator
+from headingkit.recal.residual import CalibrationLike
 from headingkit.recording.encoding import stamp
 from headingkit.recording.messages import calibration_event, frame_transform_columns
+from headingkit.recording.sink import RecordSink
+from headingkit.vehicle import data_decimal_year, fusion_settings_for, vehicle_earth_field
+
+if TYPE_CHECKING:
+    from headingkit.canbus.assembler import ImuSample
 
 #: Samples per filter call inside a block (performance only; results do not depend on it).
 FILTER_CHUNK = 512
 
-WMM_VALID_FROM, WMM_VALID_UNTIL = 2025.0, 2030.0
-"""Validity of the WMM2025 model, decimal years."""
-
 RESIDUAL_WINDOW_S = 1.0
 """Period of the recorded ``/calibration/residual`` statistics, s of data."""
-
-
-def fusion_settings_for(config: VehicleConfig, *, decimal_year: float | None = None) -> FusionSettings:
-    """The vehicle's ``[fusion]`` settings with its ``[location]`` filled in (the single source of position)."""
-    loc = config.location
-    return dataclasses.replace(
-        config.fusion,
-        declination_deg=loc.declination_deg,
-        latitude_deg=loc.lat_deg if loc.declination_deg is None else None,
-        longitude_deg=loc.lon_deg if loc.declination_deg is None else None,
-        altitude_m=loc.alt_m,
-        decimal_year=decimal_year if decimal_year is not None else config.fusion.decimal_year,
-    )
-
-
-def vehicle_earth_field(config: VehicleConfig, *, decimal_year: float | None = None) -> EarthField | None:
-    """WMM field at the vehicle's location (None without a position)."""
-    loc = config.location
-    if not loc.has_position:
-        return None
-    assert loc.lat_deg is not None and loc.lon_deg is not None  # has_position guarantees both
-    return earth_field(loc.lat_deg, loc.lon_deg, loc.alt_m, decimal_year)
-
-
-def data_decimal_year(t0: float) -> float | None:
-    """Decimal year of a UNIX timestamp (s) when it lies inside WMM2025's validity, else None (= today)."""
-    if not math.isfinite(t0):
-        return None
-    year = decimal_year(_dt.datetime.fromtimestamp(t0, _dt.UTC)) if t0 > 0 else 0.0
-    return year if WMM_VALID_FROM <= year < WMM_VALID_UNTIL else None
-
-
-def load_vehicle_calibration(config: VehicleConfig) -> Calibration:
-    """The vehicle's calibration file, or a named error telling how to make one."""
-    path = config.calibration_path
-    if not path.exists():
-        raise ConfigError(
-            f"{config.path or 'vehicle config'}: calibration file {path} does not exist "
-            "(create it with `headingkit calibrate DATA.csv --out` or `headingkit recalibrate LOG --write`)"
-        )
-    try:
-        return Calibration.load(path)
-    except CalibrationError as err:
-        raise ConfigError(f"{path}: {err}") from err
 
 
 @dataclass(slots=True)
@@ -95,8 +54,8 @@ class BlockOutput:
     t: FloatArray
     heading: HeadingResult
     mag_calibrated: FloatArray
-    states: list[str]
-    events: list[dict[str, Any]]
+    states: list[RecalState]
+    events: list[CalibrationEvent]
     swapped: bool
 
     @staticmethod
@@ -129,7 +88,8 @@ class Pipeline:
     Args:
         config: the validated vehicle config.
         calibration: the starting calibration (body frame).
-        recorder: an open :class:`headingkit.recording.Recorder`, or None to record nothing.
+        recorder: where to record (a :class:`~headingkit.recording.sink.RecordSink`: an open
+            :class:`headingkit.recording.Recorder`, a replay's call queue, a live stream), or None to record nothing.
         recalibration: override ``[recalibration].enabled`` (None: as configured).
         persist: write accepted calibrations to the vehicle's calibration file (live runs); off for replays.
         decimal_year: date for WMM (None: the date of the data's first timestamp when it is a UNIX time inside
@@ -141,7 +101,7 @@ class Pipeline:
         config: VehicleConfig,
         calibration: Calibration,
         *,
-        recorder: Any = None,
+        recorder: RecordSink | None = None,
         recalibration: bool | None = None,
         persist: bool = True,
         decimal_year: float | None = None,
@@ -207,9 +167,9 @@ class Pipeline:
         return self._recalibrator.calibration  # type: ignore[return-value]
 
     @property
-    def state(self) -> str:
+    def state(self) -> RecalState:
         """Live recalibration state (ok / drifting / collecting / candidate / accepted / rolled_back)."""
-        return "ok" if self._recalibrator is None else self._recalibrator.state
+        return RecalState.OK if self._recalibrator is None else self._recalibrator.state
 
     def to_body(self, vectors: FloatArray) -> FloatArray:
         """Sensor-frame (N, 3) vectors into body FRD."""
@@ -277,10 +237,10 @@ class Pipeline:
         )
         self._count(out, run)
         if self.recorder is not None:
-            self._record(t, gyr, acc, mag, speed, out, run)
+            self._record(self.recorder, t, gyr, acc, mag, speed, out, run)
         return out
 
-    def process_samples(self, samples: Sequence[Any]) -> BlockOutput | None:
+    def process_samples(self, samples: Sequence[ImuSample]) -> BlockOutput | None:
         """Run a list of :class:`headingkit.canbus.ImuSample` (None for an empty list)."""
         if not samples:
             return None
@@ -293,7 +253,7 @@ class Pipeline:
 
     # ------------------------------------------------------------------------------------------------ helpers
     @staticmethod
-    def _calibrated(t: FloatArray, mag_body: FloatArray, first: Any, run: RecalRun) -> FloatArray:
+    def _calibrated(t: FloatArray, mag_body: FloatArray, first: CalibrationLike, run: RecalRun) -> FloatArray:
         """Calibrated field per sample with the calibration live at each sample."""
         out = np.asarray(first.apply(mag_body), dtype=float).reshape(-1, 3)
         for t_swap, cal in run.swaps:  # a swap at t_swap is used from the next sample on
@@ -310,7 +270,7 @@ class Pipeline:
         c.acc_rejected += int(np.count_nonzero(h.acc_rejected))
         c.calibration_changes += len(run.swaps)
         for ev in out.events:
-            c.events[ev["kind"]] = c.events.get(ev["kind"], 0) + 1
+            c.events[ev.kind] = c.events.get(ev.kind, 0) + 1
         if len(out.t):
             i = len(out.t) - 1
             self.last = {
@@ -328,6 +288,7 @@ class Pipeline:
 
     def _record(
         self,
+        rec: RecordSink,
         t: FloatArray,
         gyr: FloatArray,
         acc: FloatArray,
@@ -336,7 +297,6 @@ class Pipeline:
         out: BlockOutput,
         run: RecalRun,
     ) -> None:
-        rec = self.recorder
         h = out.heading
         t_ns = np.rint(t * 1e9).astype(np.int64)
         imu = {"acc": acc, "gyr": gyr, "mag": mag}
@@ -371,16 +331,14 @@ class Pipeline:
             },
         )
         rec.write_block("/tf", t_ns, frame_transform_columns(h.quat))
-        self._record_recal(t, out, run)
+        self._record_recal(rec, out, run)
 
-    def _record_recal(self, t: FloatArray, out: BlockOutput, run: RecalRun) -> None:
-        rec = self.recorder
+    def _record_recal(self, rec: RecordSink, out: BlockOutput, run: RecalRun) -> None:
         for ev in out.events:
-            t_ev = float(ev.get("t", t[-1]))
-            tn = round(t_ev * 1e9)
+            tn = round(ev.t * 1e9)
             rec.write("/calibration/events", tn, _event_message(tn, ev))
-            if ev["kind"] in ("accepted", "rolled_back"):
-                rec.log("warning" if ev["kind"] == "rolled_back" else "info", _describe_event(ev), tn)
+            if ev.kind in (EventKind.ACCEPTED, EventKind.ROLLED_BACK):
+                rec.log("warning" if ev.kind == EventKind.ROLLED_BACK else "info", ev.describe(), tn)
         for t_swap, cal in run.swaps:
             rec.attach_calibration(cal, round(t_swap * 1e9))
 
@@ -396,19 +354,14 @@ class Pipeline:
         self.recorder.write("/calibration/residual", tn, msg)
 
 
-def _event_message(t_ns: int, event: dict[str, Any]) -> dict[str, Any]:
-    """A ``/calibration/events`` message from a recalibrator event dict."""
-    metrics = {k: float(v) for k, v in (event.get("metrics") or {}).items() if isinstance(v, int | float)}
+def _event_message(t_ns: int, event: CalibrationEvent) -> dict[str, Any]:
+    """A ``/calibration/events`` message from a recalibrator event (typed objects become plain values here)."""
     return calibration_event(
         t_ns,
-        event["kind"],
-        event.get("reason", ""),
-        calibration=event.get("calibration"),
-        previous=event.get("previous"),
-        detail=event.get("detail", ""),
-        metrics=metrics,
+        event.kind.value,
+        event.reason,
+        calibration=calibration_params(event.calibration),
+        previous=None if event.previous is None else calibration_params(event.previous),
+        detail=event.detail,
+        metrics=dict(event.metrics),
     )
-
-
-def _describe_event(event: dict[str, Any]) -> str:
-    return f"calibration {event['kind']}: {event.get('reason', '')} {event.get('detail', '')}".strip()

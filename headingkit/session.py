@@ -1,24 +1,38 @@
 """One heading session: a sample source → :class:`~headingkit.pipeline.Pipeline` → recorder, display, CAN out.
 
-Used by ``headingkit run`` for a live bus, a log replay and the built-in simulation alike. The loop is
-single-threaded on the consumer side: python-can's notifier thread decodes frames into a queue, the loop reads
-whatever has arrived (at least every ``poll_s``), runs it as one block through the pipeline, records it, publishes
-the heading and refreshes the status.
+Used by ``headingkit run`` for a live bus, a log replay and the built-in simulation alike:
+:func:`run_plan` takes a :class:`SessionPlan` (a mode from :mod:`headingkit.sources` and a vehicle config), opens
+the source, the recorder and the CAN log, runs :func:`run_session` and closes everything, whatever happens. The
+loop is single-threaded on the consumer side: python-can's notifier thread queues frames, the loop reads whatever
+has arrived (at least every ``poll_s``), runs it as one block through the pipeline, records it, publishes the
+heading and refreshes the status.
 """
 
 from __future__ import annotations
 
+import contextlib
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Sequence
+from contextlib import AbstractContextManager
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
+import can
 import numpy as np
 
-from headingkit.canbus import CanSource, HeadingPublisher
+from headingkit.canbus import CanSource, HeadingPublisher, ImuSample
+from headingkit.canbus.logfiles import LOG_SUFFIXES
 from headingkit.canbus.records import frames_to_columns
+from headingkit.config import VehicleConfig
+from headingkit.errors import ConfigError, InputError, SourceError
 from headingkit.pipeline import BlockOutput, Pipeline
+from headingkit.recal.events import RecalState
+from headingkit.recording import Recorder
+from headingkit.recording.sink import RecordSink
 from headingkit.simulation import SimulatedDrive
+from headingkit.sources import LiveBus, Mode, open_mode, with_can_overrides
+from headingkit.vehicle import load_vehicle_calibration
 
 MAX_BLOCK_S = 1.0
 """Longest block of data processed and recorded at once, s (a simulation or replay delivers many seconds at a time;
@@ -37,9 +51,10 @@ class SessionSummary:
     recordings: list[str] = field(default_factory=list)
     source_status: dict[str, Any] = field(default_factory=dict)
     calibration_events: dict[str, int] = field(default_factory=dict)
-    final_state: str = "ok"
+    final_state: RecalState = RecalState.OK
     stopped_by: str = "end of data"
     exit_code: int = 0
+    source_name: str = ""
 
     @property
     def duration_s(self) -> float:
@@ -54,7 +69,8 @@ class TruthWriter:
         self.drive = drive
         self.t0 = t0
 
-    def write(self, recorder: Any, t: np.ndarray) -> None:
+    def write(self, recorder: RecordSink, t: np.ndarray) -> None:
+        """Record the truth at the sample times ``t`` (s, vehicle time plus the drive's start ``t0``)."""
         d = self.drive
         k = np.clip(np.rint((t - self.t0) * d.rate_hz).astype(np.int64), 0, len(d.t) - 1)
         t_ns = np.rint(t * 1e9).astype(np.int64)
@@ -81,10 +97,10 @@ def run_session(
     source: CanSource,
     pipeline: Pipeline,
     *,
-    recorder: Any = None,
+    recorder: RecordSink | None = None,
     truth: TruthWriter | None = None,
     publisher: HeadingPublisher | None = None,
-    can_logger: Any = None,
+    can_logger: can.Listener | None = None,
     on_block: Callable[[BlockOutput, CanSource], None] | None = None,
     poll_s: float = 0.1,
     max_duration_s: float | None = None,
@@ -94,7 +110,7 @@ def run_session(
     Bad frames never stop the loop (the source counts them); a signal ends it cleanly and the recorder finishes
     its file. ``can_logger`` (a python-can ``Listener`` such as ``can.Logger("drive.asc")``) gets every raw frame.
     """
-    summary = SessionSummary()
+    summary = SessionSummary(source_name=source.name)
     wall0 = time.monotonic()
     t_first: float | None = None
     try:
@@ -138,7 +154,9 @@ def run_session(
     return summary
 
 
-def _parts(samples: list[Any], frames: list[Any], span_s: float) -> Iterator[tuple[list[Any], list[Any]]]:
+def _parts(
+    samples: list[ImuSample], frames: list[can.Message], span_s: float
+) -> Iterator[tuple[list[ImuSample], list[can.Message]]]:
     """Split a batch into blocks of at most ``span_s`` of data, each with the frames received up to its last sample.
 
     A simulation or a replay hands over many seconds at once; processed as one block, each topic of it would be
@@ -166,7 +184,7 @@ def _parts(samples: list[Any], frames: list[Any], span_s: float) -> Iterator[tup
         start, fi = stop, fj
 
 
-def _gather(source: CanSource, poll_s: float) -> list[Any]:
+def _gather(source: CanSource, poll_s: float) -> list[ImuSample]:
     """Samples that arrived within one poll interval.
 
     A live bus delivers one sample at a time; running the pipeline per sample would pay its per-call cost at
@@ -184,8 +202,8 @@ def _gather(source: CanSource, poll_s: float) -> list[Any]:
 
 def _block(
     pipeline: Pipeline,
-    samples: list[Any],
-    recorder: Any,
+    samples: Sequence[ImuSample],
+    recorder: RecordSink | None,
     truth: TruthWriter | None,
     publisher: HeadingPublisher | None,
     on_block: Callable[[BlockOutput, CanSource], None] | None,
@@ -211,3 +229,128 @@ def _block(
     summary.t_last = float(out.t[-1])
     if on_block is not None:
         on_block(out, source)
+
+
+# ------------------------------------------------------------------------------------------------ plans
+BlockHook = Callable[[BlockOutput, CanSource], None]
+"""Called after every block (e.g. to refresh a status display)."""
+
+Display = Callable[[Pipeline, CanSource, Recorder | None], AbstractContextManager[BlockHook | None]]
+"""Opens a display for a running session: a context manager giving the per-block hook (None: no hook)."""
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class SessionPlan:
+    """Everything ``headingkit run`` decides before the first sample.
+
+    Attributes:
+        mode: where the samples come from (:mod:`headingkit.sources`: live bus, log replay, simulation).
+        config: the validated vehicle config (a :class:`~headingkit.sources.LiveBus`'s overrides are applied here).
+        record: record everything to MCAP under ``log_dir`` (default: the config's ``[recording].directory``).
+        log_dir: recording root, or None for the config's.
+        can_log: also write every raw frame to this CAN log (``.asc``/``.blf``/``.log``/…; must not exist).
+        recalibrate: online recalibration on/off (None: as configured).
+        persist: write accepted calibrations to the vehicle's file (None: on for a live bus only).
+        realtime: pace a replay or simulation at wall-clock speed.
+        max_duration_s: stop after this much vehicle time, s (None: until the source ends or a signal).
+        block_ms: live buses: the samples of this much wall time are processed as one block, ms (10–1000).
+    """
+
+    mode: Mode
+    config: VehicleConfig
+    record: bool = True
+    log_dir: Path | None = None
+    can_log: Path | None = None
+    recalibrate: bool | None = None
+    persist: bool | None = None
+    realtime: bool = False
+    max_duration_s: float | None = None
+    block_ms: float = 100.0
+
+    def __post_init__(self) -> None:
+        if not 10.0 <= self.block_ms <= 1000.0:
+            raise InputError(f"--block-ms {self.block_ms} must be in [10, 1000] ms")
+
+
+@dataclass(slots=True)
+class SessionOutcome:
+    """What :func:`run_plan` returns: the closing summary and the pipeline (its last values and counters)."""
+
+    summary: SessionSummary
+    pipeline: Pipeline
+
+
+def check_can_log_path(path: Path) -> None:
+    """Refuse a ``--can-log`` of an unknown format, one that exists, or one whose directory does not."""
+    if path.suffix.lower() not in LOG_SUFFIXES:
+        raise InputError(f"--can-log {path}: unknown CAN log format; use one of {', '.join(LOG_SUFFIXES)}")
+    if path.exists():
+        raise InputError(f"--can-log {path} already exists; refusing to overwrite it")
+    if not path.parent.is_dir():
+        raise InputError(f"--can-log {path}: directory {path.parent} does not exist")
+
+
+def open_recorder(config: VehicleConfig, log_dir: Path | None) -> Recorder:
+    """An open :class:`Recorder` for the vehicle under ``log_dir`` (default: its ``[recording].directory``)."""
+    directory = log_dir if log_dir is not None else Path(config.recording.directory)
+    try:
+        rec = Recorder(directory, vehicle=config.name, config=config.to_dict(), settings=config.recording)
+        rec.open()
+    except OSError as err:
+        raise ConfigError(f"cannot record to {directory}: {err}") from err
+    return rec
+
+
+def run_plan(plan: SessionPlan, *, display: Display | None = None) -> SessionOutcome:
+    """Open the plan's source, recorder and CAN log, run the session to its end, close everything.
+
+    The recorder finishes its file and the CAN log is stopped whatever ends the session (end of data, duration,
+    Ctrl-C, SIGTERM, an error). ``display`` (see :data:`Display`) shows the live status while it runs.
+
+    Raises:
+        ConfigError: the vehicle's calibration file is missing or invalid, or the recording directory unusable.
+        InputError: a bad ``can_log``.
+        SourceError: the source cannot be opened.
+    """
+    config = with_can_overrides(plan.config, plan.mode)
+    calibration = load_vehicle_calibration(config)
+    persist = plan.persist if plan.persist is not None else isinstance(plan.mode, LiveBus)
+    if plan.can_log is not None:
+        check_can_log_path(plan.can_log)
+    keep_frames = plan.record or plan.can_log is not None
+    opened = open_mode(plan.mode, config, realtime=plan.realtime, keep_frames=keep_frames)
+    with opened.source as source:
+        recorder = open_recorder(config, plan.log_dir) if plan.record else None
+        can_logger = can.Logger(plan.can_log) if plan.can_log is not None else None
+        try:
+            pipeline = Pipeline(config, calibration, recorder=recorder, recalibration=plan.recalibrate, persist=persist)
+            truth = None
+            if opened.drive is not None and recorder is not None:
+                truth = TruthWriter(opened.drive, opened.t0)
+            publisher = None
+            if config.can_output.enabled and source.bus is not None:
+                publisher = HeadingPublisher(source.bus, config.can_output)
+            shown = display(pipeline, source, recorder) if display is not None else contextlib.nullcontext(None)
+            with shown as on_block:
+                summary = run_session(
+                    source, pipeline, recorder=recorder, truth=truth, publisher=publisher, can_logger=can_logger,
+                    on_block=on_block, poll_s=plan.block_ms / 1000.0, max_duration_s=plan.max_duration_s,
+                )  # fmt: skip
+        finally:
+            if recorder is not None:
+                recorder.close()
+            if can_logger is not None:
+                can_logger.stop()
+        if recorder is not None:
+            summary.recordings = [str(p) for p in recorder.paths]
+    return SessionOutcome(summary, pipeline)
+
+
+def no_samples_error(summary: SessionSummary) -> SourceError:
+    """The error for a session that decoded no IMU sample, with the frame and reject counts."""
+    frames = summary.source_status.get("frames", {})
+    rejected = {k: v for k, v in frames.get("rejected", {}).items() if v}
+    return SourceError(
+        f"no IMU samples decoded from {summary.source_name} (frames {frames.get('frames', 0)}, rejected "
+        f"{rejected or 'none'}); check the vehicle's [can] profile and DBC"
+    )

@@ -33,6 +33,7 @@ __all__ = [
     "Reading",
     "SampleAssembler",
     "SampleFlags",
+    "SensorSeries",
     "SignalMapping",
     "SpeedMapping",
     "decode_rate_of_turn",
@@ -58,7 +59,7 @@ __all__ = [
 if TYPE_CHECKING:
     from headingkit.canbus.assembler import ImuSample, SampleAssembler, SampleFlags
     from headingkit.canbus.decoder import REJECT_REASONS, FrameCounters, FrameDecoder, Reading, load_dbc
-    from headingkit.canbus.emitter import BusEmitter, drive_frames, open_virtual_sender
+    from headingkit.canbus.emitter import BusEmitter, SensorSeries, drive_frames, open_virtual_sender
     from headingkit.canbus.logfiles import LOG_SUFFIXES, read_log, write_log
     from headingkit.canbus.nmea2000 import (
         HeadingPublisher,
@@ -98,6 +99,7 @@ __getattr__ = lazy_exports(
         "load_dbc": "decoder",
         "BusEmitter": "emitter",
         "drive_frames": "emitter",
+        "SensorSeries": "emitter",
         "open_virtual_sender": "emitter",
         "LOG_SUFFIXES": "logfiles",
         "read_log": "logfiles",

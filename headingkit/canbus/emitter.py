@@ -1,4 +1,4 @@
-"""Turn a :class:`~headingkit.simulation.SimulatedDrive` into CAN frames (DBC or J1939 profile).
+"""Turn a series of sensor samples (:class:`SensorSeries`, e.g. a simulated drive) into CAN frames (DBC or J1939).
 
 Per sample ``k`` (vehicle time ``t_k``) the frames are emitted in the order accelerometer, magnetometer, speed,
 gyro, all stamped ``t0 + t_k``, so the assembler (which emits on the gyro) pairs each gyro value with the same
@@ -24,7 +24,7 @@ import math
 import threading
 import time
 from collections.abc import Iterator
-from typing import Any
+from typing import Any, Protocol
 
 import can
 import numpy as np
@@ -32,11 +32,55 @@ import numpy as np
 from headingkit.canbus import gnss, j1939
 from headingkit.canbus.decoder import load_dbc
 from headingkit.canbus.settings import CanSettings, GnssMapping, SignalMapping, SpeedMapping
+from headingkit.conventions import FloatArray
 from headingkit.errors import ConfigError
-from headingkit.simulation import SimulatedDrive
 
 CHUNK = 4096
 """Samples converted per vectorised step."""
+
+
+class GnssSeries(Protocol):
+    """GNSS fixes to send: (M,) arrays of fix time (vehicle time, s), WGS 84 latitude and longitude (deg), course
+    over ground (deg, clockwise from true north) and speed over ground (m/s)."""
+
+    @property
+    def t(self) -> FloatArray: ...
+    @property
+    def latitude_deg(self) -> FloatArray: ...
+    @property
+    def longitude_deg(self) -> FloatArray: ...
+    @property
+    def course_deg(self) -> FloatArray: ...
+    @property
+    def speed_mps(self) -> FloatArray: ...
+
+
+class SensorSeries(Protocol):
+    """N samples of IMU + magnetometer (+ speed, + GNSS fixes) in the sensor frame, canonical units — what goes on
+    the bus. :class:`headingkit.simulation.SimulatedDrive` is one (the bus layer knows nothing else of the simulator).
+
+    Attributes:
+        t: (N,) vehicle time, s. gyr: (N, 3) rad/s. acc: (N, 3) specific force, m/s². mag: (N, 3) µT.
+        speed_mps: (N,) forward speed, m/s (sent only when the CAN settings map a speed signal).
+        rate_hz: the sample rate, Hz (places each GNSS fix on its sample).
+        gnss: the receiver's fixes, or None without a receiver.
+    """
+
+    @property
+    def t(self) -> FloatArray: ...
+    @property
+    def gyr(self) -> FloatArray: ...
+    @property
+    def acc(self) -> FloatArray: ...
+    @property
+    def mag(self) -> FloatArray: ...
+    @property
+    def speed_mps(self) -> FloatArray: ...
+    @property
+    def rate_hz(self) -> float: ...
+    @property
+    def gnss(self) -> GnssSeries | None: ...
+    def __len__(self) -> int: ...
 
 
 class _DbcEncoder:
@@ -84,7 +128,7 @@ class _DbcEncoder:
 
 
 def drive_frames(
-    drive: SimulatedDrive,
+    drive: SensorSeries,
     settings: CanSettings,
     *,
     t0: float = 0.0,
@@ -98,7 +142,7 @@ def drive_frames(
     """Frames of the whole drive in time order (lazy), per ``settings.profile`` and its DBC/mappings.
 
     Args:
-        drive: the simulation (sensor axes, canonical units; ``speed_mps`` for the speed frames).
+        drive: the samples (sensor axes, canonical units; ``speed_mps`` for the speed frames), e.g. a simulation.
         settings: profile, DBC and mappings; speed frames only when ``settings.speed`` is set.
         t0: timestamp of vehicle time 0, s.
         accel_divider, mag_divider, speed_divider: send that input every n-th sample (≥ 1; ``speed_divider=0``
@@ -168,7 +212,7 @@ class _GnssEncoder:
     SOURCE_ADDRESS = 0x1C
     """Source address of the simulated receiver (28)."""
 
-    def __init__(self, drive: SimulatedDrive, settings: CanSettings, db: Any, t0: float) -> None:
+    def __init__(self, drive: SensorSeries, settings: CanSettings, db: Any, t0: float) -> None:
         fixes = drive.gnss
         if fixes is None:  # pragma: no cover - only built for drives with a receiver
             raise ConfigError("the drive has no GNSS receiver")
@@ -231,7 +275,7 @@ def _speed_encoder(db: Any, settings: CanSettings, divider: int, source_address:
 
 
 def _dbc_frames(
-    drive: SimulatedDrive,
+    drive: SensorSeries,
     t0: float,
     accel_divider: int,
     mag_divider: int,
@@ -263,7 +307,7 @@ def _dbc_frames(
 
 
 def _j1939_frames(
-    drive: SimulatedDrive,
+    drive: SensorSeries,
     settings: CanSettings,
     t0: float,
     accel_divider: int,

@@ -32,12 +32,11 @@ import can
 
 from headingkit.canbus.assembler import GnssAssembler, ImuSample, SampleAssembler
 from headingkit.canbus.decoder import GNSS_SENSORS, FrameDecoder, load_dbc
-from headingkit.canbus.emitter import BusEmitter, drive_frames, open_virtual_sender
+from headingkit.canbus.emitter import BusEmitter, SensorSeries, drive_frames, open_virtual_sender
 from headingkit.canbus.logfiles import read_log
 from headingkit.canbus.settings import CanSettings
 from headingkit.errors import SourceError
 from headingkit.gnss import GnssFixes
-from headingkit.simulation import SimulatedDrive
 
 
 class ImuDecoder:
@@ -489,7 +488,7 @@ _SIM_COUNTER = itertools.count()
 
 
 def open_simulation(
-    drive: SimulatedDrive,
+    drive: SensorSeries,
     settings: CanSettings | None = None,
     *,
     realtime: bool = False,
@@ -499,11 +498,13 @@ def open_simulation(
     speed_divider: int = 10,
     channel: str | None = None,
     keep_frames: bool = False,
+    name: str = "simulation",
 ) -> CanSource:
-    """Emit a simulated drive as CAN frames onto a python-can ``virtual`` bus and receive it through the full path.
+    """Emit a drive (e.g. a simulated one) as CAN frames onto a python-can ``virtual`` bus, received through the
+    full path.
 
     Args:
-        drive: the simulation.
+        drive: the samples to send (a :class:`~headingkit.canbus.emitter.SensorSeries`, e.g. a simulated drive).
         settings: decoding settings (profile, DBC); interface/channel are replaced by a private virtual channel.
             Default: the shipped DBC profile.
         realtime: pace frames at wall-clock speed (otherwise as fast as the consumer reads — lossless).
@@ -513,6 +514,7 @@ def open_simulation(
             200 Hz); 0 = no speed frames.
         channel: virtual channel name (default: a fresh private one).
         keep_frames: keep raw frames for :meth:`CanSource.take_frames`.
+        name: the source's name in its status (e.g. ``simulation:drive``).
     """
     base = settings or CanSettings(interface="virtual", channel="headingkit-sim")
     ch = channel or f"headingkit-sim-{os.getpid()}-{next(_SIM_COUNTER)}"
@@ -533,9 +535,7 @@ def open_simulation(
     def factory() -> can.BusABC:
         return open_bus(sim_settings, rx_queue_size=4096)
 
-    source = CanSource(
-        imu, bus_factory=factory, block=True, keep_frames=keep_frames, name=f"simulation:{drive.scenario}"
-    )
+    source = CanSource(imu, bus_factory=factory, block=True, keep_frames=keep_frames, name=name)
     sender = open_virtual_sender(ch)
     emitter = BusEmitter(sender, frames, realtime=realtime)
     source._emitter = emitter

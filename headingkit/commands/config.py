@@ -22,7 +22,7 @@ def register(app: typer.Typer) -> None:
     ) -> None:
         """Validate a vehicle config: every key, type and range, the DBC and the calibration file."""
         from headingkit.config import load_config
-        from headingkit.pipeline import load_vehicle_calibration, vehicle_earth_field
+        from headingkit.vehicle import load_vehicle_calibration, vehicle_earth_field
 
         config = load_config(path)
         problems: list[str] = []

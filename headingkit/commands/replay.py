@@ -66,7 +66,7 @@ def register(app: typer.Typer) -> None:
         from headingkit.calibration import Calibration
         from headingkit.config import load_config
         from headingkit.offline import replay
-        from headingkit.pipeline import load_vehicle_calibration
+        from headingkit.vehicle import load_vehicle_calibration
 
         config = load_config(vehicle)
         if calibration is not None:

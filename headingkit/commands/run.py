@@ -2,8 +2,7 @@
 
 from __future__ import annotations
 
-import dataclasses
-import datetime as _dt
+import contextlib
 import sys
 import time
 from collections.abc import Iterator
@@ -16,50 +15,16 @@ from rich.table import Table
 
 from headingkit.canbus.logfiles import LOG_SUFFIXES
 from headingkit.commands._console import print_json, stderr, stdout
-from headingkit.errors import ConfigError, InputError, SourceError
-from headingkit.simulation.scenarios import DEFAULT_DECIMAL_YEAR, SCENARIOS
+from headingkit.errors import InputError
+from headingkit.simulation.scenarios import SCENARIOS
+from headingkit.vehicle import DEFAULT_SIM_VEHICLE
 
 if TYPE_CHECKING:  # the stages are imported when a command runs, so `headingkit --help` starts fast
-    import can
-
-    from headingkit.canbus import CanSource, HeadingPublisher
-    from headingkit.config import VehicleConfig
-    from headingkit.pipeline import Pipeline
+    from headingkit.canbus import CanSource
+    from headingkit.pipeline import BlockOutput, Pipeline
     from headingkit.recording import Recorder
-    from headingkit.session import SessionSummary, TruthWriter
-
-DEFAULT_SIM_VEHICLE = Path("configs/simulated.toml")
-"""Vehicle config used by ``run --simulate`` when ``--vehicle`` is not given."""
-
-
-def default_sim_vehicle() -> Path:
-    """``configs/simulated.toml`` of the working directory, else the one installed with the package
-    (``headingkit/configs``), so that ``headingkit run --simulate`` works from any directory."""
-    if DEFAULT_SIM_VEHICLE.is_file():
-        return DEFAULT_SIM_VEHICLE
-    shipped = Path(__file__).resolve().parents[1] / DEFAULT_SIM_VEHICLE
-    return shipped if shipped.is_file() else DEFAULT_SIM_VEHICLE
-
-
-SIMULATED_VEHICLE_ERRORS_SEED = 0
-"""Sensor-error seed of the built-in simulated vehicle (its shipped calibration was fitted for these errors)."""
-
-
-def simulation_epoch() -> float:
-    """UNIX time (s) at which a non-real-time simulation starts: the simulator's fixed WMM epoch."""
-    year = int(DEFAULT_DECIMAL_YEAR)
-    start = _dt.datetime(year, 1, 1, tzinfo=_dt.UTC)
-    span = (_dt.datetime(year + 1, 1, 1, tzinfo=_dt.UTC) - start).total_seconds()
-    return round(start.timestamp() + (DEFAULT_DECIMAL_YEAR - year) * span)
-
-
-def mcap_frames(path: Path) -> Iterator[can.Message]:
-    """Raw frames recorded on ``/can/rx`` of an MCAP file (time order; a truncated file is salvaged)."""
-    from headingkit.canbus.records import frames_from_rows
-    from headingkit.recording import read_tables
-
-    table = read_tables([path], ["/can/rx"])["/can/rx"]
-    return frames_from_rows(table.t_ns, table.rows)
+    from headingkit.session import BlockHook, SessionSummary
+    from headingkit.sources import Mode
 
 
 def _status_table(pipeline: Pipeline, source: CanSource, recorder: Recorder | None) -> Table:
@@ -190,152 +155,69 @@ def register(app: typer.Typer) -> None:
         json_out: Annotated[bool, typer.Option("--json", help="Print the closing summary as JSON.")] = False,
     ) -> None:
         """Estimate heading from a CAN bus (live, replayed or simulated), record to MCAP, show the live status."""
-        import can
-
-        from headingkit.canbus import HeadingPublisher, open_replay, open_simulation, open_source
         from headingkit.config import load_config
-        from headingkit.pipeline import Pipeline, data_decimal_year, load_vehicle_calibration
-        from headingkit.session import TruthWriter
-        from headingkit.simulation import simulate
+        from headingkit.session import SessionPlan, no_samples_error, run_plan
+        from headingkit.vehicle import default_sim_vehicle
 
-        if not 10.0 <= block_ms <= 1000.0:
-            raise InputError(f"--block-ms {block_ms} must be in [10, 1000] ms")
-        modes = [m for m, on in (("--can", can_channel), ("--replay", replay), ("--simulate", simulate_)) if on]
-        if len(modes) != 1:
-            raise InputError("give exactly one of --can CHANNEL, --replay FILE or --simulate")
+        mode = _mode(can_channel, interface, replay, simulate_, scenario, duration, seed)
         if vehicle is None:
             if not simulate_:
-                raise InputError(f"{modes[0]} needs --vehicle configs/<vehicle>.toml")
+                raise InputError(f"{_flag(mode)} needs --vehicle configs/<vehicle>.toml")
             vehicle = default_sim_vehicle()
-        config = load_config(vehicle)
-        if interface is not None or can_channel is not None:
-            changes: dict[str, Any] = {}
-            if interface is not None:
-                changes["interface"] = interface
-            if can_channel is not None:
-                changes["channel"] = can_channel
-            config = dataclasses.replace(config, can=dataclasses.replace(config.can, **changes))
-        calibration = load_vehicle_calibration(config)
-        keep = persist if persist is not None else bool(can_channel)
-        if can_log is not None:
-            _check_can_log_path(can_log)
-        keep_frames = record or can_log is not None
-
-        drive = None
-        if simulate_:
-            # Vehicle time starts at a fixed date (or now, in real time): MCAP times are real dates and WMM is
-            # evaluated at the date of the data, in the run and in any later replay of it.
-            t0 = time.time() if realtime else simulation_epoch()
-            loc = config.location
-            kwargs: dict[str, Any] = {"duration_s": duration, "seed": seed}
-            if loc.has_position:
-                kwargs["location"] = (loc.lat_deg, loc.lon_deg, loc.alt_m)
-            drive = simulate(
-                scenario,
-                errors_seed=SIMULATED_VEHICLE_ERRORS_SEED,
-                mounting=config.mounting.rotation,
-                decimal_year=data_decimal_year(t0) or DEFAULT_DECIMAL_YEAR,
-                **kwargs,
-            )
-            source = open_simulation(drive, config.can, realtime=realtime, t0=t0, keep_frames=keep_frames)
-        elif replay is not None:
-            if not replay.is_file():
-                raise SourceError(f"replay file {replay} not found")
-            frames = mcap_frames(replay) if replay.suffix.lower() == ".mcap" else None
-            source = open_replay(replay, config.can, realtime=realtime, frames=frames, keep_frames=keep_frames)
-        else:
-            source = open_source(config.can, keep_frames=keep_frames)
-
-        with source:
-            recorder = _open_recorder(config, log_dir) if record else None
-            can_logger = can.Logger(can_log) if can_log is not None else None
-            try:
-                pipeline = Pipeline(
-                    config, calibration, recorder=recorder, recalibration=recalibrate, persist=keep,
-                )  # fmt: skip
-                truth = TruthWriter(drive, t0) if drive is not None and recorder is not None else None
-                publisher = None
-                if config.can_output.enabled and source.bus is not None:
-                    publisher = HeadingPublisher(source.bus, config.can_output)
-                summary = _run_with_display(
-                    source, pipeline, recorder, truth, publisher, can_logger, quiet=quiet or json_out,
-                    max_duration_s=None if simulate_ else duration, poll_s=block_ms / 1000.0,
-                )  # fmt: skip
-            finally:
-                if recorder is not None:
-                    recorder.close()
-                if can_logger is not None:
-                    can_logger.stop()
-            if recorder is not None:
-                summary.recordings = [str(p) for p in recorder.paths]
-        _print_summary(summary, pipeline, as_json=json_out)
-        if summary.exit_code:
-            raise typer.Exit(summary.exit_code)  # stopped by a signal: the recording is finished, say so by the code
-        if summary.samples == 0:
-            frames = summary.source_status.get("frames", {})
-            rejected = {k: v for k, v in frames.get("rejected", {}).items() if v}
-            raise SourceError(
-                f"no IMU samples decoded from {source.name} (frames {frames.get('frames', 0)}, rejected "
-                f"{rejected or 'none'}); check the vehicle's [can] profile and DBC"
-            )
+        plan = SessionPlan(
+            mode=mode, config=load_config(vehicle), record=record, log_dir=log_dir, can_log=can_log,
+            recalibrate=recalibrate, persist=persist, realtime=realtime, block_ms=block_ms,
+            max_duration_s=None if simulate_ else duration,
+        )  # fmt: skip
+        outcome = run_plan(plan, display=None if quiet or json_out or not sys.stderr.isatty() else _live_status)
+        _print_summary(outcome.summary, outcome.pipeline, as_json=json_out)
+        if outcome.summary.exit_code:  # stopped by a signal: the recording is finished, say so by the code
+            raise typer.Exit(outcome.summary.exit_code)
+        if outcome.summary.samples == 0:
+            raise no_samples_error(outcome.summary)
 
 
-def _check_can_log_path(path: Path) -> None:
-    if path.suffix.lower() not in LOG_SUFFIXES:
-        raise InputError(f"--can-log {path}: unknown CAN log format; use one of {', '.join(LOG_SUFFIXES)}")
-    if path.exists():
-        raise InputError(f"--can-log {path} already exists; refusing to overwrite it")
-    if not path.parent.is_dir():
-        raise InputError(f"--can-log {path}: directory {path.parent} does not exist")
+def _mode(
+    can_channel: str | None,
+    interface: str | None,
+    replay: Path | None,
+    simulate_: bool,
+    scenario: str,
+    duration: float | None,
+    seed: int,
+) -> Mode:
+    """The one mode the options name (exactly one of --can, --replay, --simulate)."""
+    from headingkit.sources import LiveBus, LogReplay, Simulation
+
+    given = [flag for flag, on in (("--can", can_channel), ("--replay", replay), ("--simulate", simulate_)) if on]
+    if len(given) != 1:
+        raise InputError("give exactly one of --can CHANNEL, --replay FILE or --simulate")
+    if replay is not None:
+        return LogReplay(replay)
+    if simulate_:
+        return Simulation(scenario=scenario, duration_s=duration, seed=seed)
+    return LiveBus(channel=can_channel, interface=interface)
 
 
-def _open_recorder(config: VehicleConfig, log_dir: Path | None) -> Recorder:
-    from headingkit.recording import Recorder
+def _flag(mode: Mode) -> str:
+    from headingkit.sources import LiveBus, LogReplay
 
-    directory = log_dir if log_dir is not None else Path(config.recording.directory)
-    try:
-        rec = Recorder(directory, vehicle=config.name, config=config.to_dict(), settings=config.recording)
-        rec.open()
-    except OSError as err:
-        raise ConfigError(f"cannot record to {directory}: {err}") from err
-    return rec
+    return "--can" if isinstance(mode, LiveBus) else "--replay" if isinstance(mode, LogReplay) else "--simulate"
 
 
-def _run_with_display(
-    source: CanSource,
-    pipeline: Pipeline,
-    recorder: Recorder | None,
-    truth: TruthWriter | None,
-    publisher: HeadingPublisher | None,
-    can_logger: Any,
-    *,
-    quiet: bool,
-    max_duration_s: float | None,
-    poll_s: float,
-) -> SessionSummary:
+@contextlib.contextmanager
+def _live_status(pipeline: Pipeline, source: CanSource, recorder: Recorder | None) -> Iterator[BlockHook]:
+    """The live status table on stderr, refreshed at most 4 times a second while the session runs."""
     from rich.live import Live
 
-    from headingkit.session import run_session
-
-    common: dict[str, Any] = {
-        "poll_s": poll_s,
-        "recorder": recorder,
-        "truth": truth,
-        "publisher": publisher,
-        "can_logger": can_logger,
-        "max_duration_s": max_duration_s,
-    }
-    if quiet or not sys.stderr.isatty():
-        return run_session(source, pipeline, **common)
     last_refresh = [0.0]
     with Live(_status_table(pipeline, source, recorder), console=stderr, refresh_per_second=4) as live:
 
-        def on_block(_out: Any, src: CanSource) -> None:
+        def on_block(_out: BlockOutput, src: CanSource) -> None:
             now = time.monotonic()
             if now - last_refresh[0] >= 0.25:
                 last_refresh[0] = now
                 live.update(_status_table(pipeline, src, recorder))
 
-        summary = run_session(source, pipeline, on_block=on_block, **common)
+        yield on_block
         live.update(_status_table(pipeline, source, recorder))
-    return summary

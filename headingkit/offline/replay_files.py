@@ -29,15 +29,20 @@ import sys
 import threading
 import time
 import traceback
-from collections.abc import Iterator
+from collections.abc import Iterator, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, BinaryIO, Protocol
+from typing import TYPE_CHECKING, Any, BinaryIO, Protocol
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from headingkit.errors import HeadingkitError, RecordingError, SourceError
 from headingkit.recording import Recorder, RecordingSettings, Table, open_recording, read_tables
+from headingkit.recording.sink import RecordSink
+
+if TYPE_CHECKING:
+    from headingkit.calibration import Calibration
 
 __all__ = [
     "COPIED_TOPICS",
@@ -106,9 +111,10 @@ class FilesResult:
     cpu_s: float | None = None
 
 
-class RecorderCalls:
-    """Stands in for a :class:`~headingkit.recording.Recorder`: keeps the pipeline's recording calls, in order,
-    for the file half to apply (:meth:`take`). The arrays passed are kept, not copied: callers hand over fresh ones.
+class RecorderCalls(RecordSink):
+    """A :class:`~headingkit.recording.sink.RecordSink` standing in for a :class:`~headingkit.recording.Recorder`:
+    keeps the pipeline's recording calls, in order, for the file half to apply (:meth:`take`). The arrays passed
+    are kept, not copied: callers hand over fresh ones.
 
     ``skip_topics``: binary topics whose blocks are dropped (the file half copies them from the input instead).
     """
@@ -119,17 +125,17 @@ class RecorderCalls:
         self._calls: Calls = []
         self.skip_topics = frozenset(skip_topics)
 
-    def write_block(self, topic: str, t_ns: Any, columns: Any) -> None:
+    def write_block(self, topic: str, t_ns: ArrayLike, columns: Mapping[str, ArrayLike]) -> None:
         if topic not in self.skip_topics:
             self._calls.append(("write_block", (topic, t_ns, columns), {}))
 
-    def write(self, topic: str, t_ns: int, message: Any) -> None:
+    def write(self, topic: str, t_ns: int, message: Mapping[str, Any]) -> None:
         self._calls.append(("write", (topic, t_ns, message), {}))
 
     def log(self, level: int | str, text: str, t_ns: int, **kwargs: Any) -> None:
         self._calls.append(("log", (level, text, t_ns), kwargs))
 
-    def attach_calibration(self, calibration: Any, t_ns: int) -> None:
+    def attach_calibration(self, calibration: Calibration, t_ns: int) -> None:
         self._calls.append(("attach_calibration", (calibration, t_ns), {}))
 
     def take(self) -> Calls:

@@ -33,8 +33,8 @@ from headingkit.fusion.wmm import EarthField
 from headingkit.offline.data import Attitude, DriveData
 from headingkit.offline.earth import azimuth_coverage, body_field, fit_earth
 from headingkit.offline.models import OFFLINE_MODELS
-from headingkit.pipeline import data_decimal_year, vehicle_earth_field
 from headingkit.recal.persist import persist_calibration
+from headingkit.vehicle import data_decimal_year, vehicle_earth_field
 
 __all__ = ["OFFLINE_MODELS", "RecalibrationResult", "recalibrate", "write_calibration"]
 

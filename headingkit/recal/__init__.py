@@ -5,7 +5,8 @@ Public API::
     from headingkit.recal import Recalibrator, RecalSettings
     recal = Recalibrator(calibration, RecalSettings(), earth_field=field, persist_path="vehicle.cal.toml")
     update = recal.step(t, mag_raw, acc, dynamics_ok=not acc_rejected)
-    # update.calibration → use from the next sample; update.force_mag_rejected → tell the EKF; update.events
+    # update.calibration → use from the next sample; update.force_mag_rejected → tell the EKF;
+    # update.events → CalibrationEvent objects (kind: EventKind); update.state → a RecalState
 """
 
 from __future__ import annotations
@@ -14,10 +15,21 @@ from typing import TYPE_CHECKING
 
 from headingkit._lazy import lazy_exports
 
-__all__ = ["EVENT_KINDS", "STATES", "RecalSettings", "RecalUpdate", "Recalibrator", "calibration_params"]
+__all__ = [
+    "EVENT_KINDS",
+    "STATES",
+    "CalibrationEvent",
+    "EventKind",
+    "RecalSettings",
+    "RecalState",
+    "RecalUpdate",
+    "Recalibrator",
+    "calibration_params",
+]
 
 if TYPE_CHECKING:
-    from headingkit.recal.recalibrator import EVENT_KINDS, STATES, Recalibrator, RecalUpdate, calibration_params
+    from headingkit.recal.events import CalibrationEvent, EventKind, RecalState, calibration_params
+    from headingkit.recal.recalibrator import EVENT_KINDS, STATES, Recalibrator, RecalUpdate
     from headingkit.recal.settings import RecalSettings
 
 __getattr__ = lazy_exports(
@@ -27,7 +39,10 @@ __getattr__ = lazy_exports(
         "STATES": "recalibrator",
         "Recalibrator": "recalibrator",
         "RecalUpdate": "recalibrator",
-        "calibration_params": "recalibrator",
+        "calibration_params": "events",
+        "CalibrationEvent": "events",
+        "EventKind": "events",
+        "RecalState": "events",
         "RecalSettings": "settings",
     },
 )

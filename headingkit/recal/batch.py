@@ -14,7 +14,6 @@ from __future__ import annotations
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -23,12 +22,13 @@ from headingkit.fusion.filter import HeadingFilter
 from headingkit.fusion.result import HeadingResult
 from headingkit.fusion.settings import FusionSettings
 from headingkit.fusion.wmm import EarthField
+from headingkit.recal.events import CalibrationEvent, RecalState
 from headingkit.recal.recalibrator import STATES, Recalibrator
 from headingkit.recal.refit import Fitter
 from headingkit.recal.residual import CalibrationLike
 from headingkit.recal.settings import RecalSettings
 
-STATE_CODES = {name: i for i, name in enumerate(STATES)}
+STATE_CODES: dict[RecalState, int] = {state: i for i, state in enumerate(STATES)}
 """Integer code of each live state in :attr:`RecalRun.state_code`."""
 
 _STATE_NAMES = np.array(STATES, dtype=object)
@@ -54,14 +54,14 @@ class RecalRun:
     state_code: np.ndarray
     force_mag_rejected: np.ndarray
     coverage: np.ndarray
-    events: list[dict[str, Any]]
+    events: list[CalibrationEvent]
     swaps: list[tuple[float, CalibrationLike]] = field(default_factory=list)
     calibration: CalibrationLike | None = None
     recalibrator: Recalibrator | None = None
     filter: HeadingFilter | None = None
 
-    def states(self) -> list[str]:
-        """Live state names, one per sample."""
+    def states(self) -> list[RecalState]:
+        """Live states, one per sample."""
         return _STATE_NAMES[self.state_code].tolist()  # type: ignore[no-any-return]
 
 
@@ -124,7 +124,7 @@ def run_with_recalibration(
     state_code = np.zeros(n, dtype=np.int8)
     forced = np.zeros(n, dtype=bool)
     coverage = np.full(n, np.nan)
-    events: list[dict[str, Any]] = []
+    events: list[CalibrationEvent] = []
     swaps: list[tuple[float, CalibrationLike]] = []
     pieces: list[HeadingResult] = []
     force = recal.forcing  # the hint for the first sample: whatever the recalibrator's state implies

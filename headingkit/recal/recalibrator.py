@@ -1,6 +1,6 @@
 """The online recalibrator: monitor → trigger → collect → candidate → gates → swap → probation → (rollback).
 
-States (``RecalUpdate.state``):
+States (``RecalUpdate.state``, a :class:`~headingkit.recal.events.RecalState`):
 
 * ``ok`` — the residual is nominal;
 * ``drifting`` — the robust level is above threshold, the detector is accumulating (mag forced rejected);
@@ -10,11 +10,10 @@ States (``RecalUpdate.state``):
 * ``accepted`` — the new calibration is live and on probation for ``probation_s``;
 * ``rolled_back`` — the new calibration did worse over the probation window and the previous one is live again.
 
-Events (``RecalUpdate.events``), one dict per state change with ``kind`` ∈ {triggered, candidate, accepted,
-rejected, rolled_back}: ``{"t" (s), "kind", "reason", "detail", "state", "model", "calibration": {...},
-"metrics": {name: float}}`` plus ``"previous": {...}`` on accepted/rolled_back. ``calibration`` holds the parameters
-of the calibration concerned (the candidate for candidate/accepted/rejected, the restored one for rolled_back, the
-incumbent for triggered); the shape matches ``headingkit.recording.messages.calibration_event``.
+Events (``RecalUpdate.events``): one :class:`~headingkit.recal.events.CalibrationEvent` per state change, of a
+kind in :class:`~headingkit.recal.events.EventKind` (triggered, candidate, accepted, rejected, rolled_back), with a
+named reason, the calibration concerned (the candidate for candidate/accepted/rejected, the restored one for
+rolled_back, the incumbent for triggered), numeric metrics and, on accepted/rolled_back, the previous calibration.
 
 The calibration in an update is the one to use from the *next* sample on (the swap happens between samples); when
 ``force_mag_rejected`` is true the caller tells the EKF to treat the field as disturbed.
@@ -35,6 +34,7 @@ from headingkit.conventions import quat_to_matrix
 from headingkit.errors import CalibrationError
 from headingkit.fusion.wmm import EarthField
 from headingkit.recal.buffer import BufferData, CoverageBuffer
+from headingkit.recal.events import CalibrationEvent, EventKind, RecalState, calibration_params
 from headingkit.recal.gates import GateContext, evaluate_candidate
 from headingkit.recal.monitor import DriftMonitor, MonitorSample
 from headingkit.recal.persist import persist_calibration
@@ -42,22 +42,12 @@ from headingkit.recal.refit import Fitter, choose_model, fit_candidate
 from headingkit.recal.residual import CalibrationLike, score
 from headingkit.recal.settings import RecalSettings
 
-STATES = ("ok", "drifting", "collecting", "candidate", "accepted", "rolled_back")
-EVENT_KINDS = ("triggered", "candidate", "accepted", "rejected", "rolled_back")
+STATES: tuple[RecalState, ...] = tuple(RecalState)
+"""Every live state, in :class:`RecalState` order (index = state code in a batch run)."""
+EVENT_KINDS: tuple[EventKind, ...] = tuple(EventKind)
+"""Every event kind."""
 
-
-def calibration_params(cal: CalibrationLike) -> dict[str, Any]:
-    """Plain-value parameters of a calibration (for events and logs)."""
-    to_dict = getattr(cal, "to_dict", None)
-    if callable(to_dict):
-        return dict(to_dict())
-    return {
-        "soft_iron": np.asarray(cal.soft_iron).tolist(),
-        "hard_iron": np.asarray(cal.hard_iron).tolist(),
-        "rotation": np.asarray(cal.rotation).tolist(),
-        "field_strength": float(cal.field_strength),
-        "residual_rms": float(cal.residual_rms),
-    }
+__all__ = ["EVENT_KINDS", "STATES", "RecalUpdate", "Recalibrator", "calibration_params"]
 
 
 def _split_metrics(metrics: dict[str, Any]) -> tuple[dict[str, float], str]:
@@ -90,17 +80,17 @@ class RecalUpdate(NamedTuple):
 
     calibration: CalibrationLike
     changed: bool
-    events: tuple[dict[str, Any], ...]
-    state: str
+    events: tuple[CalibrationEvent, ...]
+    state: RecalState
     force_mag_rejected: bool
     coverage: float | None = None
     residual: MonitorSample | None = None
 
     def status(self) -> str:
         """Human-readable live status, e.g. ``collecting (63 %)``."""
-        if self.coverage is not None and self.state in ("collecting", "candidate"):
+        if self.coverage is not None and self.state in (RecalState.COLLECTING, RecalState.CANDIDATE):
             return f"{self.state} ({100.0 * self.coverage:.0f} %)"
-        return self.state.replace("_", " ")
+        return self.state.value.replace("_", " ")
 
 
 @dataclass(slots=True)
@@ -139,7 +129,7 @@ class Recalibrator:
         self.fitter: Fitter = fitter or fit_candidate
         self.calibration = calibration
         self.previous: CalibrationLike | None = None
-        self.state = "ok"
+        self.state = RecalState.OK
         self.monitor = DriftMonitor(calibration, self.settings)
         self.buffer = CoverageBuffer(self.settings)
         self._t_state = -math.inf
@@ -162,26 +152,24 @@ class Recalibrator:
     def _event(
         self,
         t: float,
-        kind: str,
+        kind: EventKind,
         reason: str,
         cal: CalibrationLike,
         metrics: dict[str, Any],
         previous: CalibrationLike | None = None,
-    ) -> dict[str, Any]:
+    ) -> CalibrationEvent:
         numbers, detail = _split_metrics(metrics)
-        event: dict[str, Any] = {
-            "t": float(t),
-            "kind": kind,
-            "reason": reason,
-            "detail": detail,
-            "state": self.state,
-            "model": str(getattr(cal, "model", "")),
-            "calibration": calibration_params(cal),
-            "metrics": numbers,
-        }
-        if previous is not None:
-            event["previous"] = calibration_params(previous)
-        return event
+        return CalibrationEvent(
+            t=float(t),
+            kind=kind,
+            reason=reason,
+            detail=detail,
+            state=self.state,
+            model=str(getattr(cal, "model", "")),
+            calibration=cal,
+            metrics=numbers,
+            previous=previous,
+        )
 
     def _persist(self, cal: CalibrationLike) -> None:
         if self.persist_path is None:
@@ -191,7 +179,7 @@ class Recalibrator:
         except OSError as err:  # a failed write never stops the heading; it is reported in the metrics
             self.persist_errors.append(f"{self.persist_path}: {err}")
 
-    def _set_state(self, state: str, t: float) -> None:
+    def _set_state(self, state: RecalState, t: float) -> None:
         if state != self.state:
             self.state = state
             self._t_state = t
@@ -240,7 +228,7 @@ class Recalibrator:
         a = None if acc is None else np.asarray(acc, dtype=float)
         if not all(map(math.isfinite, mag.ravel().tolist())):  # np.all(np.isfinite(mag)) without numpy's overhead
             return RecalUpdate(self.calibration, False, (), self.state, self.forcing, self.coverage, None)
-        events: list[dict[str, Any]] = []
+        events: list[CalibrationEvent] = []
         before = self.calibration
         if self._heading_holdoff is not None and t >= self._heading_holdoff:
             # The EKF has had time to converge on the (new or confirmed) calibration: watch the heading again.
@@ -250,20 +238,20 @@ class Recalibrator:
         sample = self.monitor.push(t, mag, a, dynamics_ok, q)
         if not self.settings.enabled:
             if sample is not None:  # between monitored samples the last verdict holds
-                self._set_state("drifting" if sample.drifting else "ok", t)
+                self._set_state(RecalState.DRIFTING if sample.drifting else RecalState.OK, t)
             return RecalUpdate(self.calibration, False, (), self.state, False, None, sample)
 
-        if self.state in ("ok", "drifting", "rolled_back"):
+        if self.state in (RecalState.OK, RecalState.DRIFTING, RecalState.ROLLED_BACK):
             self._watch(t, sample, events)
-        elif self.state == "collecting":
+        elif self.state == RecalState.COLLECTING:
             self._collect(t, mag, a, dynamics_ok, q, sample, events)
-        elif self.state == "candidate":
+        elif self.state == RecalState.CANDIDATE:
             self._collect_only(t, mag, a, dynamics_ok, q)
             if sample is not None:
                 self._fresh.append((mag, a if a is not None else np.full(3, np.nan), dynamics_ok, t))
             if t - self._t_state >= self.settings.candidate_eval_s:
                 self._decide(t, events)
-        elif self.state == "accepted":
+        elif self.state == RecalState.ACCEPTED:
             self._probe(t, mag, a, dynamics_ok, sample, events)
         changed = self.calibration is not before
         return RecalUpdate(self.calibration, changed, tuple(events), self.state, self.forcing, self.coverage, sample)
@@ -275,7 +263,7 @@ class Recalibrator:
         nothing — no state, calibration, forcing or coverage change and no event — unless the heading hold-off
         ends at it. Callers may skip those samples (the live state holds over them); 0 in every other state.
         """
-        if self.state not in ("ok", "drifting", "rolled_back"):
+        if self.state not in (RecalState.OK, RecalState.DRIFTING, RecalState.ROLLED_BACK):
             return 0
         n = self.monitor.first_due(t)
         if self._heading_holdoff is not None and n:
@@ -287,26 +275,26 @@ class Recalibrator:
     @property
     def forcing(self) -> bool:
         """Whether the EKF should treat the field as disturbed now (collecting, drifting, suspect residual)."""
-        if self.state in ("drifting", "collecting", "candidate"):
+        if self.state in (RecalState.DRIFTING, RecalState.COLLECTING, RecalState.CANDIDATE):
             return True
         level = self.monitor.short_level
         return math.isfinite(level) and level > 1.0
 
     # ------------------------------------------------------------------ ok / drifting
-    def _watch(self, t: float, sample: MonitorSample | None, events: list[dict[str, Any]]) -> None:
+    def _watch(self, t: float, sample: MonitorSample | None, events: list[CalibrationEvent]) -> None:
         if sample is None:
             return
         if sample.triggered:
             self._trigger(t, sample, events)
         elif sample.drifting:
-            self._set_state("drifting", t)
-        elif self.state == "drifting" or (
-            self.state == "rolled_back" and t - self._t_state >= self.settings.level_window_s
+            self._set_state(RecalState.DRIFTING, t)
+        elif self.state == RecalState.DRIFTING or (
+            self.state == RecalState.ROLLED_BACK and t - self._t_state >= self.settings.level_window_s
         ):
-            self._set_state("ok", t)
+            self._set_state(RecalState.OK, t)
 
-    def _trigger(self, t: float, sample: MonitorSample, events: list[dict[str, Any]]) -> None:
-        self._set_state("collecting", t)
+    def _trigger(self, t: float, sample: MonitorSample, events: list[CalibrationEvent]) -> None:
+        self._set_state(RecalState.COLLECTING, t)
         self.buffer.clear()
         self._t_next_fit = t + self.settings.min_collect_s
         self._t_below = None
@@ -315,7 +303,7 @@ class Recalibrator:
         metrics["median_norm_residual"] = self.monitor.median_norm_residual
         metrics["dip_residual_deg"] = math.degrees(sample.dip_residual_rad)
         metrics["heading_residual_deg"] = math.degrees(sample.heading_residual_rad)
-        events.append(self._event(t, "triggered", "persistent_residual_shift", self.calibration, metrics))
+        events.append(self._event(t, EventKind.TRIGGERED, "persistent_residual_shift", self.calibration, metrics))
 
     # ------------------------------------------------------------------ collecting
     def _direction(self, mag: np.ndarray, quat_nb: np.ndarray | None) -> np.ndarray:
@@ -347,7 +335,7 @@ class Recalibrator:
         ok: bool,
         quat_nb: np.ndarray | None,
         sample: MonitorSample | None,
-        events: list[dict[str, Any]],
+        events: list[CalibrationEvent],
     ) -> None:
         s = self.settings
         self._collect_only(t, mag, acc, ok, quat_nb)
@@ -355,11 +343,11 @@ class Recalibrator:
             if sample.level < 1.0:
                 self._t_below = t if self._t_below is None else self._t_below
                 if t - self._t_below >= s.clear_s:
-                    self._set_state("ok", t)
+                    self._set_state(RecalState.OK, t)
                     self.monitor.reset_detector()
                     self.coverage = None
                     metrics = {"level": sample.level}
-                    events.append(self._event(t, "rejected", "drift_cleared", self.calibration, metrics))
+                    events.append(self._event(t, EventKind.REJECTED, "drift_cleared", self.calibration, metrics))
                     return
             else:
                 self._t_below = None
@@ -374,18 +362,18 @@ class Recalibrator:
         except CalibrationError as err:
             self._t_next_fit = t + s.retry_interval_s
             metrics = {"model": model, "detail": err.detail, "n_fit": len(data)}
-            events.append(self._event(t, "rejected", f"fit_failed:{err.reason}", self.calibration, metrics))
+            events.append(self._event(t, EventKind.REJECTED, f"fit_failed:{err.reason}", self.calibration, metrics))
             return
         self._candidate = cand
         self._fresh = []
-        self._set_state("candidate", t)
+        self._set_state(RecalState.CANDIDATE, t)
         self._candidate_metrics = {"model_requested": model, "n_fit": len(data), "fit": getattr(cand, "reason", "")}
-        events.append(self._event(t, "candidate", f"coverage_reached:{model}", cand, self._candidate_metrics))
+        events.append(self._event(t, EventKind.CANDIDATE, f"coverage_reached:{model}", cand, self._candidate_metrics))
 
-    def _decide(self, t: float, events: list[dict[str, Any]]) -> None:
+    def _decide(self, t: float, events: list[CalibrationEvent]) -> None:
         cand = self._candidate
         if cand is None:  # pragma: no cover - state machine invariant
-            self._set_state("collecting", t)
+            self._set_state(RecalState.COLLECTING, t)
             return
         fit_data = self.buffer.fit_data()
         parts = [self.buffer.holdout_data()]
@@ -417,19 +405,19 @@ class Recalibrator:
         if confirmed:
             # The incumbent explains the collected field: what drifted was not the calibration (e.g. the EKF's own
             # heading after a long gyro-only stretch). Stop forcing the mag out and let the EKF converge again.
-            self._set_state("ok", t)
+            self._set_state(RecalState.OK, t)
             self.monitor.reset_detector()
             self._hold_heading(t)
             self.coverage = None
-            events.append(self._event(t, "rejected", "calibration_confirmed", cand, metrics))
+            events.append(self._event(t, EventKind.REJECTED, "calibration_confirmed", cand, metrics))
             return
         if not verdict.accepted:
-            self._set_state("collecting", t)
+            self._set_state(RecalState.COLLECTING, t)
             self._t_next_fit = t + self.settings.retry_interval_s
             if verdict.reason != "insufficient_coverage":
                 floor = 3.0 * self.monitor.sigma_norm * float(cand.field_strength)
                 metrics["dropped_outliers"] = self.buffer.drop_outliers(cand, floor=floor)
-            events.append(self._event(t, "rejected", verdict.reason, cand, metrics))
+            events.append(self._event(t, EventKind.REJECTED, verdict.reason, cand, metrics))
             return
         self.previous = self.calibration
         self._previous_monitor = self.monitor
@@ -439,11 +427,11 @@ class Recalibrator:
         new_monitor.inherit_dip_spread(self.monitor)
         self.monitor = new_monitor
         self._hold_heading(t)
-        self._set_state("accepted", t)
+        self._set_state(RecalState.ACCEPTED, t)
         self._probation = _Probation(t_start=t)
         self.coverage = None
         self._persist(cand)
-        events.append(self._event(t, "accepted", verdict.reason, cand, metrics, previous=self.previous))
+        events.append(self._event(t, EventKind.ACCEPTED, verdict.reason, cand, metrics, previous=self.previous))
 
     def _hold_heading(self, t: float) -> None:
         """Switch the heading channel off for ``probation_s`` (the EKF re-converges), then relearn its reference."""
@@ -458,11 +446,11 @@ class Recalibrator:
         acc: np.ndarray | None,
         ok: bool,
         sample: MonitorSample | None,
-        events: list[dict[str, Any]],
+        events: list[CalibrationEvent],
     ) -> None:
         prob = self._probation
         if prob is None:  # pragma: no cover - state machine invariant
-            self._set_state("ok", t)
+            self._set_state(RecalState.OK, t)
             return
         if sample is not None:
             prob.mag.append(mag)
@@ -480,10 +468,10 @@ class Recalibrator:
             self._rollback(t, reason, metrics, events)
         elif triggered and sample is not None:
             # Drifting again, but the previous calibration explains the probation data no better: refit.
-            self._set_state("ok", t)
+            self._set_state(RecalState.OK, t)
             self._trigger(t, sample, events)
         else:
-            self._set_state("ok", t)
+            self._set_state(RecalState.OK, t)
 
     def _probation_scores(self, prob: _Probation) -> tuple[float, float]:
         """Scores (lower is better) of the new and the previous calibration on the probation samples."""
@@ -499,10 +487,10 @@ class Recalibrator:
         s_old = score(prev, mags, accs, oks, dip_ref_rad=prev_dip, **common)
         return s_new, s_old
 
-    def _rollback(self, t: float, reason: str, metrics: dict[str, Any], events: list[dict[str, Any]]) -> None:
+    def _rollback(self, t: float, reason: str, metrics: dict[str, Any], events: list[CalibrationEvent]) -> None:
         prev = self.previous
         if prev is None:  # pragma: no cover - accepted always keeps the previous
-            self._set_state("ok", t)
+            self._set_state(RecalState.OK, t)
             return
         rejected = self.calibration
         self.calibration = prev
@@ -512,6 +500,6 @@ class Recalibrator:
         self._hold_heading(t)
         self._previous_monitor = None
         self._probation = None
-        self._set_state("rolled_back", t)
+        self._set_state(RecalState.ROLLED_BACK, t)
         self._persist(prev)
-        events.append(self._event(t, "rolled_back", reason, prev, metrics, previous=rejected))
+        events.append(self._event(t, EventKind.ROLLED_BACK, reason, prev, metrics, previous=rejected))

@@ -15,6 +15,7 @@ __all__ = [
     "TOPICS",
     "CalibrationInfo",
     "McapContents",
+    "RecordSink",
     "RecordedMessage",
     "Recorder",
     "RecordingInfo",
@@ -62,6 +63,7 @@ if TYPE_CHECKING:
     from headingkit.recording.recorder import Recorder
     from headingkit.recording.repair import RepairResult, default_repair_path, repair
     from headingkit.recording.settings import RecordingSettings
+    from headingkit.recording.sink import RecordSink
     from headingkit.recording.topics import CALIBRATION_EVENT_KINDS, TOPICS, Topic, get_topic, schema_bytes
 
 __getattr__ = lazy_exports(
@@ -90,6 +92,7 @@ __getattr__ = lazy_exports(
         "default_repair_path": "repair",
         "repair": "repair",
         "RecordingSettings": "settings",
+        "RecordSink": "sink",
         "CALIBRATION_EVENT_KINDS": "topics",
         "TOPICS": "topics",
         "Topic": "topics",

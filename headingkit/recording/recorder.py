@@ -52,6 +52,7 @@ from headingkit.recording.cdr import Layout
 from headingkit.recording.encoding import encode_message, stamp
 from headingkit.recording.messages import log_level
 from headingkit.recording.settings import RecordingSettings
+from headingkit.recording.sink import RecordSink
 from headingkit.recording.topics import get_topic, schema_bytes
 
 __all__ = ["CALIBRATION_ATTACHMENT", "CONFIG_METADATA", "RECORDING_METADATA", "Recorder"]
@@ -138,8 +139,8 @@ class _OpenFile:
     chunk_start_mono: float = 0.0
 
 
-class Recorder:
-    """Write headingkit topics to rotating, crash-safe MCAP files.
+class Recorder(RecordSink):
+    """Write headingkit topics to rotating, crash-safe MCAP files (a :class:`~headingkit.recording.sink.RecordSink`).
 
     Args:
         directory: root directory (default: ``settings.directory``); files go to ``<directory>/<vehicle>/``.

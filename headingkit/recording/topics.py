@@ -32,6 +32,7 @@ from typing import Any
 import numpy as np
 
 from headingkit.errors import RecordingError
+from headingkit.recal.events import EventKind
 from headingkit.recording.cdr import Field, Layout, Struct, time_field
 
 __all__ = [
@@ -45,8 +46,8 @@ __all__ = [
 
 JSON_SCHEMA_DIALECT = "https://json-schema.org/draft/2020-12/schema"
 
-#: Values of ``kind`` on ``/calibration/events``.
-CALIBRATION_EVENT_KINDS: tuple[str, ...] = ("triggered", "candidate", "accepted", "rejected", "rolled_back")
+#: Values of ``kind`` on ``/calibration/events``: those of :class:`headingkit.recal.events.EventKind`.
+CALIBRATION_EVENT_KINDS: tuple[str, ...] = tuple(kind.value for kind in EventKind)
 
 
 @dataclass(frozen=True, slots=True)

@@ -18,9 +18,9 @@ import numpy as np
 import pytest
 
 from headingkit.calibration import Calibration
-from headingkit.commands.run import simulation_epoch
-from headingkit.pipeline import data_decimal_year
 from headingkit.simulation import simulate
+from headingkit.sources import simulation_epoch
+from headingkit.vehicle import data_decimal_year
 
 REPO = Path(__file__).resolve().parents[2]
 DURATION_S = 150.0  # enough for ≥ one full circle each way (azimuth coverage 100 %) and keeps the stage fast

@@ -9,11 +9,11 @@ import numpy as np
 import pytest
 
 from headingkit.canbus import write_log
-from headingkit.commands.run import mcap_frames
 from headingkit.config import load_config
 from headingkit.errors import InputError, SourceError
 from headingkit.offline import load_drive, replay
 from headingkit.recording import read_messages
+from headingkit.sources import mcap_frames
 
 RATE_HZ = 200.0
 

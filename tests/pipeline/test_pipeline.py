@@ -11,9 +11,10 @@ import pytest
 
 from headingkit.config import load_config
 from headingkit.conventions import matrix_from_euler_deg
-from headingkit.pipeline import Pipeline, load_vehicle_calibration
+from headingkit.pipeline import Pipeline
 from headingkit.recording import get_topic
 from headingkit.simulation import simulate
+from headingkit.vehicle import load_vehicle_calibration
 
 ROOT = Path(__file__).resolve().parents[2]
 EPOCH = 1_782_993_600.0  # 2026-07-02, inside WMM2025's validity

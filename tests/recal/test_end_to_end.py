@@ -37,31 +37,31 @@ def test_hard_iron_change_through_the_ekf(hard_iron_drive, tmp_path: Path) -> No
         drive.t, drive.gyr, drive.acc, drive.mag, calibration=cal0, earth_field=drive.field, persist_path=path
     )
     t_change = drive.events[0].t_start_s
-    trig = next(e for e in run.events if e["kind"] == "triggered")
-    accepted = next(e for e in run.events if e["kind"] == "accepted")
-    assert t_change < trig["t"] <= t_change + 60.0  # issue 6: trigger within 60 s
-    assert accepted["t"] <= t_change + 300.0  # issue 6: accepted within 5 min
-    assert not any(e["kind"] == "rolled_back" for e in run.events)
+    trig = next(e for e in run.events if e.kind == "triggered")
+    accepted = next(e for e in run.events if e.kind == "accepted")
+    assert t_change < trig.t <= t_change + 60.0  # issue 6: trigger within 60 s
+    assert accepted.t <= t_change + 300.0  # issue 6: accepted within 5 min
+    assert not any(e.kind == "rolled_back" for e in run.events)
 
     err = heading_error_deg(run.heading.heading_deg, drive.heading_deg)
     oracle = heading_error_deg(_oracle_heading(drive, cal0).heading_deg, drive.heading_deg)
-    during = (drive.t >= t_change) & (drive.t < accepted["t"])
+    during = (drive.t >= t_change) & (drive.t < accepted.t)
     # Issue 6: error during the change ≤ 5°. The mag is forced rejected from the first suspect samples, so the
     # heading rides on the gyro (seed 0 measures 1.4°; seed 4 of the benchmark, straight roads, 6.3°).
     assert np.abs(err[during]).max() <= 5.0
-    assert run.force_mag_rejected[(drive.t > trig["t"]) & (drive.t < accepted["t"])].all()
+    assert run.force_mag_rejected[(drive.t > trig.t) & (drive.t < accepted.t)].all()
 
     # Issue 6: "heading error back to ≤ 1° after it". What the recalibration controls is the calibration: the
     # heading error the accepted calibration alone causes (noise-free raw field, true attitude) must be ≤ 1° at
     # every sample after the accept. The fused heading (from 60 s after the swap: the EKF pulls the gyro-only drift
     # back slowly) must be ≤ 1° RMS — or, where the EKF cannot do 1° even with a perfect calibration that follows
     # the step instantly (the oracle), within 0.5° of that. Seed 0 measures 0.84° (oracle 0.84°).
-    after = np.flatnonzero(drive.t >= accepted["t"])
+    after = np.flatnonzero(drive.t >= accepted.t)
     truth_now = drive.calibration_truth_arrays(float(drive.t[-1]))
     clean = dataclasses.replace(drive, mag=drive.mag.copy())
     clean.mag[after] = np.linalg.solve(truth_now["matrix"], drive.field_body[after].T).T + truth_now["hard_iron"]
     assert np.abs(calibration_heading_error_deg(clean, run.calibration, after)).max() <= 1.0
-    settled = drive.t >= accepted["t"] + 60.0
+    settled = drive.t >= accepted.t + 60.0
     rms = float(np.sqrt(np.mean(err[settled] ** 2)))
     rms_oracle = float(np.sqrt(np.mean(oracle[settled] ** 2)))
     assert rms <= max(1.0, rms_oracle + 0.5), (rms, rms_oracle)
@@ -69,9 +69,9 @@ def test_hard_iron_change_through_the_ekf(hard_iron_drive, tmp_path: Path) -> No
     # Restart: the next run loads the persisted calibration and, on the changed vehicle, has nothing to do.
     restarted = load_or_default(path, cal0)
     np.testing.assert_allclose(restarted.hard_iron, run.calibration.hard_iron, atol=1e-9)
-    tail = drive.slice(int(np.searchsorted(drive.t, accepted["t"])), len(drive))
+    tail = drive.slice(int(np.searchsorted(drive.t, accepted.t)), len(drive))
     again = run_with_recalibration(tail.t, tail.gyr, tail.acc, tail.mag, calibration=restarted, earth_field=drive.field)
-    assert not any(e["kind"] == "triggered" for e in again.events)
+    assert not any(e.kind == "triggered" for e in again.events)
 
 
 def test_one_hour_of_transients_never_triggers() -> None:
@@ -85,7 +85,7 @@ def test_one_hour_of_transients_never_triggers() -> None:
     run = run_with_recalibration(
         drive.t, drive.gyr, drive.acc, drive.mag, calibration=truth_calibration(drive), earth_field=drive.field
     )
-    assert [e for e in run.events if e["kind"] == "triggered"] == []
+    assert [e for e in run.events if e.kind == "triggered"] == []
     # The transients themselves are kept from the heading (by the EKF's own gates or the short level forcing).
     kept_out = run.force_mag_rejected | run.heading.mag_rejected
     assert kept_out[drive.mag_disturbed].mean() > 0.8
@@ -109,7 +109,7 @@ def test_batch_equals_live_stepping() -> None:
         )
         for chunk in (512, 37)
     ]  # fmt: skip
-    assert any(e["kind"] == "accepted" for e in runs[0].events)
+    assert any(e.kind == "accepted" for e in runs[0].events)
     recal = Recalibrator(cal0, settings, fitter=oracle_fitter, earth_field=drive.field)
     filt = HeadingFilter(calibration=cal0)
     force, heading, states = False, [], []
@@ -124,7 +124,7 @@ def test_batch_equals_live_stepping() -> None:
     for run in runs:
         np.testing.assert_allclose(run.heading.heading_deg, heading, atol=1e-9)
         np.testing.assert_array_equal(run.state_code, states)
-        assert [e["kind"] for e in run.events] == [e["kind"] for e in runs[0].events]
+        assert [e.kind for e in run.events] == [e.kind for e in runs[0].events]
 
 
 def test_broad_attached_magnet_recalibration_lowers_heading_rmse(broad_dir: Path, capsys) -> None:
@@ -143,7 +143,7 @@ def test_broad_attached_magnet_recalibration_lowers_heading_rmse(broad_dir: Path
         q = fh.q_nb_to_sensor_enu(run.heading.quat)
         rmse[enabled] = fh.broad_errors_deg(q, trial.ref_enu, trial.movement)[1]
         if enabled:
-            kinds = [e["kind"] for e in run.events]
+            kinds = [e.kind.value for e in run.events]
     with capsys.disabled():
         print(f"\nBROAD 32 heading RMSE: recalibration off {rmse[False]:.2f}°, on {rmse[True]:.2f}°  events {kinds}")
     assert "accepted" in kinds
@@ -171,6 +171,6 @@ def test_candidate_on_bad_data_is_rejected_or_rolled_back_through_the_ekf(seed: 
         drive.t, drive.gyr, drive.acc, drive.mag, calibration=truth_calibration(drive), earth_field=drive.field,
         fitter=flaky,
     )  # fmt: skip
-    bad = [e for e in run.events if e["kind"] in ("rejected", "rolled_back")]
-    assert bad and all(e["reason"] for e in bad)
+    bad = [e for e in run.events if e.kind in ("rejected", "rolled_back")]
+    assert bad and all(e.reason for e in bad)
     assert np.linalg.norm(run.calibration.hard_iron - drive.hard_iron[-1]) < 0.5

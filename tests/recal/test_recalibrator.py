@@ -10,7 +10,7 @@ import numpy as np
 from recal_helpers import make_drive, simple_dynamics_ok, truth_calibration
 
 from headingkit.calibration import Calibration
-from headingkit.recal import EVENT_KINDS, STATES, Recalibrator, RecalSettings
+from headingkit.recal import EVENT_KINDS, STATES, CalibrationEvent, Recalibrator, RecalSettings
 from headingkit.recal.persist import load_or_default, previous_versions
 from headingkit.simulation.events import MagEvent
 
@@ -26,8 +26,8 @@ def _run(recal: Recalibrator, drive, ok=None):
     return events, states, forced
 
 
-def _first(events: list[dict], kind: str) -> dict | None:
-    return next((e for e in events if e["kind"] == kind), None)
+def _first(events: list[CalibrationEvent], kind: str) -> CalibrationEvent | None:
+    return next((e for e in events if e.kind == kind), None)
 
 
 def test_hard_iron_change_is_detected_refitted_and_persisted(hard_iron_drive, tmp_path: Path) -> None:
@@ -39,20 +39,20 @@ def test_hard_iron_change_is_detected_refitted_and_persisted(hard_iron_drive, tm
     events, states, forced = _run(recal, drive)
     t_change = drive.events[0].t_start_s
     trig, acc = _first(events, "triggered"), _first(events, "accepted")
-    assert trig is not None and acc is not None, [(e["kind"], e["reason"]) for e in events]
-    assert t_change < trig["t"] <= t_change + 60.0  # issue 6: trigger within 60 s of vehicle time
-    assert acc["t"] <= t_change + 300.0  # issue 6: accepted within 5 min
-    assert not any(e["kind"] == "rolled_back" for e in events)
+    assert trig is not None and acc is not None, [(e.kind, e.reason) for e in events]
+    assert t_change < trig.t <= t_change + 60.0  # issue 6: trigger within 60 s of vehicle time
+    assert acc.t <= t_change + 300.0  # issue 6: accepted within 5 min
+    assert not any(e.kind == "rolled_back" for e in events)
     # The accepted hard iron matches the truth to 0.5 µT: with H_h ≈ 19 µT at Berlin's 68° dip that is ≤ 1.5°
     # worst-case heading error, most of it along the vertical where it costs nothing.
     b_true = drive.hard_iron[-1]
     assert np.linalg.norm(recal.calibration.hard_iron - b_true) < 0.5
     # every event carries kind, reason and the calibration parameters
     for e in events:
-        assert e["kind"] in EVENT_KINDS and e["reason"] and "hard_iron" in e["calibration"]
+        assert e.kind in EVENT_KINDS and e.reason and e.calibration.hard_iron.shape == (3,)
     assert set(states) <= set(STATES) and {"ok", "collecting", "candidate", "accepted"} <= set(states)
     # mag forced rejected from the trigger to the accept
-    k_trig, k_acc = np.searchsorted(drive.t, [trig["t"], acc["t"]])
+    k_trig, k_acc = np.searchsorted(drive.t, [trig.t, acc.t])
     assert forced[k_trig + 1 : k_acc].all()
     # restart: the persisted file is the accepted calibration; the original is kept as a timestamped version
     loaded = load_or_default(path, cal0)
@@ -84,10 +84,10 @@ def test_bad_candidate_is_rejected_with_its_reason() -> None:
 
     recal = Recalibrator(truth_calibration(drive), RecalSettings(), earth_field=drive.field, fitter=bad_fitter)
     events, _, _ = _run(recal, drive)
-    rejected = [e for e in events if e["kind"] == "rejected"]
-    assert rejected and not any(e["kind"] == "accepted" for e in events)
-    assert {e["reason"] for e in rejected} <= {"no_improvement", "field_strength_implausible", "dip_implausible"}
-    assert all(e["metrics"].get("validation_score", 1.0) > 0 for e in rejected)
+    rejected = [e for e in events if e.kind == "rejected"]
+    assert rejected and not any(e.kind == "accepted" for e in events)
+    assert {e.reason for e in rejected} <= {"no_improvement", "field_strength_implausible", "dip_implausible"}
+    assert all(e.metrics.get("validation_score", 1.0) > 0 for e in rejected)
 
 
 def test_disturbance_during_collection_never_ends_worse() -> None:
@@ -101,15 +101,15 @@ def test_disturbance_during_collection_never_ends_worse() -> None:
     drive = make_drive("hard-iron-change", seed=2, duration_s=600.0, events=events_in)
     recal = Recalibrator(truth_calibration(drive), RecalSettings(), earth_field=drive.field)
     events, _, _ = _run(recal, drive)
-    kinds = [e["kind"] for e in events]
+    kinds = [e.kind for e in events]
     assert "triggered" in kinds
     # Whatever was accepted on contaminated data must have been rejected or rolled back; what is live at the end
     # is within 1 µT of the true hard iron (or the process is still collecting, i.e. never swapped in garbage).
     err = float(np.linalg.norm(recal.calibration.hard_iron - drive.hard_iron[-1]))
     assert err < 1.0 or recal.state == "collecting", (kinds, err)
     for e in events:
-        if e["kind"] in ("rejected", "rolled_back"):
-            assert isinstance(e["reason"], str) and e["reason"]
+        if e.kind in ("rejected", "rolled_back"):
+            assert isinstance(e.reason, str) and e.reason
 
 
 def test_disabled_never_triggers(hard_iron_drive) -> None:
@@ -137,7 +137,7 @@ def test_ekf_heading_drift_alone_is_confirmed_not_recalibrated() -> None:
         u = recal.step(float(drive.t[k]), drive.mag[k], drive.acc[k], dynamics_ok=bool(ok[k]), quat_nb=q)
         events.extend(u.events)
         states.append(u.state)
-    kinds = [(e["kind"], e["reason"]) for e in events]
+    kinds = [(e.kind, e.reason) for e in events]
     assert ("triggered", "persistent_residual_shift") in kinds
     assert ("rejected", "calibration_confirmed") in kinds, kinds
     assert not any(k == "accepted" for k, _ in kinds)
