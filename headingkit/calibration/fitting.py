@@ -9,6 +9,7 @@ expected heading error → sanity gates. Every refusal is a :class:`CalibrationE
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -427,6 +428,18 @@ def _finish_sphere(
     )
 
 
+@dataclass(frozen=True, slots=True)
+class _PlanarChoice:
+    """The planar-family fit chosen (``ground`` or ``planar``), with what its finish needs."""
+
+    name: str
+    fit: PlanarFit
+    reason: str
+    unpack: Callable[[FloatArray], tuple[FloatArray, FloatArray]]
+    dip_deg: float
+    warnings: list[str]
+
+
 def _fit_planar_family(
     m: FloatArray,
     a: FloatArray | None,
@@ -442,81 +455,122 @@ def _fit_planar_family(
     if model == "ground" and not have_ref:
         missing = [n for n, v in (("accel", a), ("field_strength", field_strength), ("dip_deg", dip_deg)) if v is None]
         raise CalibrationError("missing_reference", f"the ground model needs {', '.join(missing)}")
-    warnings: list[str] = []
-    if model == "ground" or (model == "auto" and have_ref):
-        assert a is not None and field_strength is not None and dip_deg is not None  # narrowed by have_ref
-        candidates = ("lower", "symmetric") if settings.ground_convention == "auto" else (settings.ground_convention,)
-        fits: dict[str, PlanarFit] = {
-            cv: fit_ground(
-                m,
-                a,
-                field_strength=field_strength,
-                dip_deg=dip_deg,
-                convention=cv,
-                max_acc_deviation=settings.max_acc_deviation,
-            )
-            for cv in candidates
-        }
-        # Compare on the fitted (sensor-space) residuals with one common Cauchy scale.
-        out = {cv: np.ravel(f.output_residuals) for cv, f in fits.items()}
-        scale = 3.0 * min(robust_sigma(r, 1e-12 * field_strength) for r in out.values())
-        rms = {cv: float(np.sqrt(np.mean(scale**2 * np.log1p((r / scale) ** 2)))) for cv, r in out.items()}
-        conv = min(rms, key=lambda cv: rms[cv])
-        pf = fits[conv]
-        forward = np.linalg.inv(pf.soft_iron)
-        gain_ratio = float(forward[2, 2] / np.sqrt(abs(forward[0, 0] * forward[1, 1])))
-        if not 1.0 / settings.max_vertical_gain_ratio <= gain_ratio <= settings.max_vertical_gain_ratio:
-            raise CalibrationError(
-                "poorly_determined",
-                f"the ground fit's vertical gain is {gain_ratio:.2f}× the horizontal: the vertical terms are not "
-                "determined — usually gravity directions corrupted by dynamic acceleration; pass quasi-static "
-                "samples or the EKF's gravity estimate as accel",
-            )
-        name = "ground"
-        reason = (
-            "ground requested"
-            if model == "ground"
-            else f"auto: planar samples (extent ratio {planarity:.3f}) with accelerometer, H and dip known → ground"
-        )
-        if len(fits) > 1:
-            parts = ", ".join(f"{cv} {v:.4g}" for cv, v in rms.items())
-            reason += f"; {conv} K_c convention (robust sensor-space residual {parts})"
-        else:
-            reason += f"; {conv} K_c convention"
-
-        def unpack_fn(th: FloatArray, conv: str = conv) -> tuple[FloatArray, FloatArray]:
-            return ground_unpack(th, conv)
-
-        if not planar:
-            warnings.append("ground model on non-planar data: a sphere model may be better")
-        dip_use = dip_deg
-        if pf.used.sum() < len(m):
-            warnings.append(f"{len(m) - int(pf.used.sum())} samples with dynamic acceleration left out")
+    if a is not None and field_strength is not None and dip_deg is not None and model in ("ground", "auto"):
+        choice = _ground_choice(m, a, model, planar, field_strength, dip_deg, planarity, settings)
     else:
-        horizontal = None
-        if field_strength is not None and dip_deg is not None:
-            horizontal = field_strength * float(np.cos(np.radians(dip_deg)))
-        pf = fit_planar(m, horizontal_strength=horizontal)
-        name = "planar"
-        reason = (
-            "planar requested"
-            if model == "planar"
-            else f"auto: samples are nearly planar (extent ratio {planarity:.3f} < {settings.planar_ratio}), "
-            "only the horizontal terms are observable"
-        )
-        warnings.append(
-            "vertical hard iron and soft iron unobservable from yaw-only data: z left uncalibrated; "
-            "give accel, field_strength and dip_deg (model 'ground') to estimate them"
-        )
-        r0 = float(pf.params[-1])
+        choice = _planar_choice(m, model, field_strength, dip_deg, planarity, settings)
+    return _finish_planar_family(m, choice, field_strength, dip_deg, common, settings)
 
-        def unpack_fn(th: FloatArray) -> tuple[FloatArray, FloatArray]:
-            k = np.eye(3)
-            k[:2, :2] = [[th[0], 0.0], [th[1], th[2]]]
-            return k / r0, np.array([th[3], th[4], 0.0])
 
-        dip_use = 0.0  # only the horizontal is calibrated: quote the level, horizontal-field figure
-        pf = replace(pf, params=pf.params[:5])
+def _ground_choice(
+    m: FloatArray,
+    a: FloatArray,
+    model: str,
+    planar: bool,
+    field_strength: float,
+    dip_deg: float,
+    planarity: float,
+    settings: FitSettings,
+) -> _PlanarChoice:
+    """The ``ground`` fit (accelerometer, H and dip known), in the better-fitting ``K_c`` convention."""
+    candidates = ("lower", "symmetric") if settings.ground_convention == "auto" else (settings.ground_convention,)
+    fits: dict[str, PlanarFit] = {
+        cv: fit_ground(
+            m,
+            a,
+            field_strength=field_strength,
+            dip_deg=dip_deg,
+            convention=cv,
+            max_acc_deviation=settings.max_acc_deviation,
+        )
+        for cv in candidates
+    }
+    # Compare on the fitted (sensor-space) residuals with one common Cauchy scale.
+    out = {cv: np.ravel(f.output_residuals) for cv, f in fits.items()}
+    scale = 3.0 * min(robust_sigma(r, 1e-12 * field_strength) for r in out.values())
+    rms = {cv: float(np.sqrt(np.mean(scale**2 * np.log1p((r / scale) ** 2)))) for cv, r in out.items()}
+    conv = min(rms, key=lambda cv: rms[cv])
+    pf = fits[conv]
+    forward = np.linalg.inv(pf.soft_iron)
+    gain_ratio = float(forward[2, 2] / np.sqrt(abs(forward[0, 0] * forward[1, 1])))
+    if not 1.0 / settings.max_vertical_gain_ratio <= gain_ratio <= settings.max_vertical_gain_ratio:
+        raise CalibrationError(
+            "poorly_determined",
+            f"the ground fit's vertical gain is {gain_ratio:.2f}× the horizontal: the vertical terms are not "
+            "determined — usually gravity directions corrupted by dynamic acceleration; pass quasi-static "
+            "samples or the EKF's gravity estimate as accel",
+        )
+    reason = (
+        "ground requested"
+        if model == "ground"
+        else f"auto: planar samples (extent ratio {planarity:.3f}) with accelerometer, H and dip known → ground"
+    )
+    if len(fits) > 1:
+        parts = ", ".join(f"{cv} {v:.4g}" for cv, v in rms.items())
+        reason += f"; {conv} K_c convention (robust sensor-space residual {parts})"
+    else:
+        reason += f"; {conv} K_c convention"
+
+    def unpack_fn(th: FloatArray, conv: str = conv) -> tuple[FloatArray, FloatArray]:
+        return ground_unpack(th, conv)
+
+    warnings = [] if planar else ["ground model on non-planar data: a sphere model may be better"]
+    if pf.used.sum() < len(m):
+        warnings.append(f"{len(m) - int(pf.used.sum())} samples with dynamic acceleration left out")
+    return _PlanarChoice("ground", pf, reason, unpack_fn, dip_deg, warnings)
+
+
+def _planar_choice(
+    m: FloatArray,
+    model: str,
+    field_strength: float | None,
+    dip_deg: float | None,
+    planarity: float,
+    settings: FitSettings,
+) -> _PlanarChoice:
+    """The reduced ``planar`` fit: only the horizontal terms (yaw-only data without a vertical reference)."""
+    horizontal = None
+    if field_strength is not None and dip_deg is not None:
+        horizontal = field_strength * float(np.cos(np.radians(dip_deg)))
+    pf = fit_planar(m, horizontal_strength=horizontal)
+    reason = (
+        "planar requested"
+        if model == "planar"
+        else f"auto: samples are nearly planar (extent ratio {planarity:.3f} < {settings.planar_ratio}), "
+        "only the horizontal terms are observable"
+    )
+    warnings = [
+        "vertical hard iron and soft iron unobservable from yaw-only data: z left uncalibrated; "
+        "give accel, field_strength and dip_deg (model 'ground') to estimate them"
+    ]
+    r0 = float(pf.params[-1])
+
+    def unpack_fn(th: FloatArray) -> tuple[FloatArray, FloatArray]:
+        k = np.eye(3)
+        k[:2, :2] = [[th[0], 0.0], [th[1], th[2]]]
+        return k / r0, np.array([th[3], th[4], 0.0])
+
+    # only the horizontal is calibrated: quote the level, horizontal-field figure (dip 0)
+    return _PlanarChoice("planar", replace(pf, params=pf.params[:5]), reason, unpack_fn, 0.0, warnings)
+
+
+def _finish_planar_family(
+    m: FloatArray,
+    choice: _PlanarChoice,
+    field_strength: float | None,
+    dip_deg: float | None,
+    common: dict,
+    settings: FitSettings,
+) -> Calibration:
+    """Gates, expected heading error, residual and coverage checks of a planar-family fit; the calibration."""
+    pf, name, unpack_fn, dip_use, warnings, reason = (
+        choice.fit,
+        choice.name,
+        choice.unpack,
+        choice.dip_deg,
+        choice.warnings,
+        choice.reason,
+    )
     k, b = pf.soft_iron, pf.hard_iron
     _gates(
         k,

@@ -211,70 +211,14 @@ def recalibrate(
     if model not in OFFLINE_MODELS:
         raise ConfigError(f"model (={model!r}) must be one of {', '.join(OFFLINE_MODELS)}")
     settings = settings or FitSettings(field_range=(10.0, 100.0))
-    gyr, acc, mag = drive.body(config.mounting.rotation)
-    ok = np.all(np.isfinite(mag), axis=1) & np.all(np.isfinite(acc), axis=1)
     warnings: list[str] = list(drive.notes)
-    if not ok.any():
-        raise InputError("no samples with both magnetometer and accelerometer data in the selection")
-    if not ok.all():
-        warnings.append(f"{int((~ok).sum())} samples without magnetometer/accelerometer data left out")
-    drive = drive.select(ok)
-    gyr, acc, mag = gyr[ok], acc[ok], mag[ok]
-    if drive.attitude is None and drive.truth is None:
-        drive.attitude = ekf_attitude(drive, config, current)
-        warnings.append("no attitude in the log: attitude computed here by the EKF with the current calibration")
+    drive, gyr, acc, mag = _usable_samples(drive, config, current, warnings)
     earth = vehicle_earth_field(config, decimal_year=data_decimal_year(float(drive.t[0])))
-    h_wmm = earth.field_strength_ut if earth is not None else None
-    dip = earth.dip_deg if earth is not None else None
     grav, gravity_source, att_used = _gravity(drive, acc, gyr)
-    planar = spread(mag).planarity < settings.planar_ratio
     reference = drive.truth if _has(drive.truth, heading=True) else None
-    ekf = drive.attitude if _has(drive.attitude, heading=True) else None
-
     _check_turns(drive.t, gyr, acc, model)
-    chosen = model
-    why = ""
-    if model == "auto" and earth is not None and planar and reference is not None:
-        chosen = "earth"
-        why = (
-            f"auto: yaw-only drive with a reference attitude ({reference.source}) and WMM known → earth-frame "
-            "field-vector fit (hard iron incl. z, soft iron and misalignment)"
-        )
-    cal: Calibration | None = None
-    if chosen == "earth":
-        if earth is None:
-            raise CalibrationError("missing_reference", "the earth model needs the vehicle's [location] for WMM")
-        att = reference or ekf
-        if att is None:
-            raise CalibrationError(
-                "missing_reference", "the earth model needs a logged attitude with heading (/heading or /truth/pose)"
-            )
-        if att is ekf:
-            warnings.append(
-                "earth fit against the logged EKF attitude: its heading comes from the magnetometer, so the yaw "
-                "misalignment is not observable (kept as the EKF saw it)"
-            )
-        expected = body_field(att.roll_deg, att.pitch_deg, att.true_heading_deg, earth.ned_ut(magnetic=False))
-        try:
-            cal = fit_earth(mag, expected, field_strength=earth.field_strength_ut, dip_deg=earth.dip_deg)
-            why = why or f"earth requested: field-vector fit against WMM with the {att.source} attitude"
-            cal = dataclasses.replace(cal, reason=why)
-        except CalibrationError as err:
-            if model == "earth":
-                raise
-            warnings.append(f"earth-frame fit refused ({err.reason}); falling back to calibration.fit auto")
-            chosen = "auto"
-    if cal is None:
-        cal = fit(mag, accel=grav, model=chosen, field_strength=h_wmm, dip_deg=dip, settings=settings, units="uT")
-        why = cal.reason
-        if cal.model == "ground":
-            warnings.append(
-                "ground model: the yaw part of the soft-iron/misalignment rotation is not observable from a yaw-only "
-                "drive (lower-triangular convention); a constant heading offset may remain — use --model earth with "
-                "a reference attitude, or correct it with the mounting yaw"
-            )
+    cal, chosen, why = _fit(drive, mag, grav, model, earth, reference, settings, warnings)
     warnings.extend(cal.warnings)
-
     # attitude for heading comparisons: the one used for gravity, else tilt from the accelerometer
     if att_used is not None:
         roll, pitch = np.radians(att_used.roll_deg), np.radians(att_used.pitch_deg)
@@ -283,21 +227,7 @@ def recalibrate(
         pitch = np.arctan2(acc[:, 0], np.hypot(acc[:, 1], acc[:, 2]))
     h_new = _heading(cal, mag, roll, pitch)
     h_old = _heading(current, mag, roll, pitch) if current is not None else np.full(len(mag), np.nan)
-    change: dict[str, Any] = {}
-    if current is not None:
-        db = cal.hard_iron - current.hard_iron
-        change = {
-            "hard_iron_delta_ut": db.tolist(),
-            "hard_iron_delta_rel": float(np.linalg.norm(db) / cal.field_strength),
-            "matrix_delta_max": float(np.abs(cal.matrix / cal.field_strength - current.matrix / current.field_strength)
-                                      .max() * cal.field_strength),
-            "heading_change": _stats(wrap_180(h_new - h_old)),
-        }  # fmt: skip
-        if change["hard_iron_delta_rel"] > 0.2:
-            warnings.append(
-                f"hard iron moved by {change['hard_iron_delta_rel']:.0%} of H: check the drive for magnetic "
-                "disturbances (parked next to steel, a new load) before using it"
-            )
+    change = _change(cal, current, h_new, h_old, warnings)
     vs_ref: dict[str, float] = {}
     h_ref = None
     if reference is not None:
@@ -332,6 +262,110 @@ def recalibrate(
         heading_new=h_new,
         heading_reference=h_ref,
     )
+
+
+def _usable_samples(
+    drive: DriveData, config: VehicleConfig, current: Calibration | None, warnings: list[str]
+) -> tuple[DriveData, FloatArray, FloatArray, FloatArray]:
+    """The samples with both magnetometer and accelerometer data, body frame (gyr, acc, mag), and an attitude (the
+    EKF's with the current calibration when the log has none)."""
+    gyr, acc, mag = drive.body(config.mounting.rotation)
+    ok = np.all(np.isfinite(mag), axis=1) & np.all(np.isfinite(acc), axis=1)
+    if not ok.any():
+        raise InputError("no samples with both magnetometer and accelerometer data in the selection")
+    if not ok.all():
+        warnings.append(f"{int((~ok).sum())} samples without magnetometer/accelerometer data left out")
+    drive = drive.select(ok)
+    if drive.attitude is None and drive.truth is None:
+        drive.attitude = ekf_attitude(drive, config, current)
+        warnings.append("no attitude in the log: attitude computed here by the EKF with the current calibration")
+    return drive, gyr[ok], acc[ok], mag[ok]
+
+
+def _fit(
+    drive: DriveData,
+    mag: FloatArray,
+    grav: FloatArray,
+    model: str,
+    earth: EarthField | None,
+    reference: Attitude | None,
+    settings: FitSettings,
+    warnings: list[str],
+) -> tuple[Calibration, str, str]:
+    """The fit of ``model`` (``auto``: the earth-frame fit for a yaw-only drive with a reference attitude and WMM,
+    else :func:`headingkit.calibration.fit` auto): the calibration, the model chosen and why."""
+    planar = spread(mag).planarity < settings.planar_ratio
+    chosen, why = model, ""
+    if model == "auto" and earth is not None and planar and reference is not None:
+        chosen = "earth"
+        why = (
+            f"auto: yaw-only drive with a reference attitude ({reference.source}) and WMM known → earth-frame "
+            "field-vector fit (hard iron incl. z, soft iron and misalignment)"
+        )
+    if chosen == "earth":
+        ekf = drive.attitude if _has(drive.attitude, heading=True) else None
+        try:
+            cal = _fit_earth_frame(mag, earth, reference or ekf, ekf, warnings)
+            return dataclasses.replace(cal, reason=why or cal.reason), chosen, why or cal.reason
+        except CalibrationError as err:
+            if model == "earth":
+                raise
+            warnings.append(f"earth-frame fit refused ({err.reason}); falling back to calibration.fit auto")
+            chosen = "auto"
+    h_wmm = earth.field_strength_ut if earth is not None else None
+    dip = earth.dip_deg if earth is not None else None
+    cal = fit(mag, accel=grav, model=chosen, field_strength=h_wmm, dip_deg=dip, settings=settings, units="uT")
+    if cal.model == "ground":
+        warnings.append(
+            "ground model: the yaw part of the soft-iron/misalignment rotation is not observable from a yaw-only "
+            "drive (lower-triangular convention); a constant heading offset may remain — use --model earth with "
+            "a reference attitude, or correct it with the mounting yaw"
+        )
+    return cal, chosen, cal.reason
+
+
+def _fit_earth_frame(
+    mag: FloatArray, earth: EarthField | None, att: Attitude | None, ekf: Attitude | None, warnings: list[str]
+) -> Calibration:
+    """The earth-frame field-vector fit against WMM with the attitude ``att`` (a reference, else the EKF's)."""
+    if earth is None:
+        raise CalibrationError("missing_reference", "the earth model needs the vehicle's [location] for WMM")
+    if att is None:
+        raise CalibrationError(
+            "missing_reference", "the earth model needs a logged attitude with heading (/heading or /truth/pose)"
+        )
+    if att is ekf:
+        warnings.append(
+            "earth fit against the logged EKF attitude: its heading comes from the magnetometer, so the yaw "
+            "misalignment is not observable (kept as the EKF saw it)"
+        )
+    expected = body_field(att.roll_deg, att.pitch_deg, att.true_heading_deg, earth.ned_ut(magnetic=False))
+    cal = fit_earth(mag, expected, field_strength=earth.field_strength_ut, dip_deg=earth.dip_deg)
+    return dataclasses.replace(
+        cal, reason=f"earth requested: field-vector fit against WMM with the {att.source} attitude"
+    )
+
+
+def _change(
+    cal: Calibration, current: Calibration | None, h_new: FloatArray, h_old: FloatArray, warnings: list[str]
+) -> dict[str, Any]:
+    """How the new calibration differs from ``current`` (hard iron, matrix, heading), with a warning on a big move."""
+    if current is None:
+        return {}
+    db = cal.hard_iron - current.hard_iron
+    change: dict[str, Any] = {
+        "hard_iron_delta_ut": db.tolist(),
+        "hard_iron_delta_rel": float(np.linalg.norm(db) / cal.field_strength),
+        "matrix_delta_max": float(np.abs(cal.matrix / cal.field_strength - current.matrix / current.field_strength)
+                                  .max() * cal.field_strength),
+        "heading_change": _stats(wrap_180(h_new - h_old)),
+    }  # fmt: skip
+    if change["hard_iron_delta_rel"] > 0.2:
+        warnings.append(
+            f"hard iron moved by {change['hard_iron_delta_rel']:.0%} of H: check the drive for magnetic "
+            "disturbances (parked next to steel, a new load) before using it"
+        )
+    return change
 
 
 def write_calibration(calibration: Calibration, path: Path) -> Path | None:

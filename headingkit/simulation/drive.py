@@ -3,12 +3,12 @@
 from __future__ import annotations
 
 import dataclasses
-import importlib
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
+from headingkit.calibration.result import Calibration
 from headingkit.conventions import FloatArray
 from headingkit.fusion.wmm import EarthField
 from headingkit.simulation.events import MagEvent
@@ -105,18 +105,10 @@ class SimulatedDrive:
             "dip_rad": float(self.field.dip_rad),
         }
 
-    def calibration_truth(self, t_s: float | None = None) -> Any:
-        """The ideal :class:`headingkit.calibration.Calibration` at ``t_s`` (see :meth:`calibration_truth_arrays`).
-
-        Falls back to the arrays dict when ``headingkit.calibration`` provides no ``Calibration`` class.
-        """
+    def calibration_truth(self, t_s: float | None = None) -> Calibration:
+        """The ideal :class:`headingkit.calibration.Calibration` at ``t_s`` (see :meth:`calibration_truth_arrays`)."""
         arrays = self.calibration_truth_arrays(t_s)
-        try:
-            module = importlib.import_module("headingkit.calibration")
-            calibration_cls = module.Calibration
-        except (ImportError, AttributeError):
-            return arrays
-        return calibration_cls(
+        return Calibration(
             soft_iron=arrays["soft_iron"],
             hard_iron=arrays["hard_iron"],
             rotation=arrays["rotation"],
