@@ -66,9 +66,9 @@ def wrap_360(angle_deg: ArrayLike) -> FloatArray:
 # ---------------------------------------------------------------------------------------------- quaternions
 def quat_normalize(q: ArrayLike) -> FloatArray:
     """Unit quaternion(s), sign chosen so that w ≥ 0."""
-    q = np.asarray(q, dtype=float)
-    q = q / np.linalg.norm(q, axis=-1, keepdims=True)
-    return np.where(q[..., :1] < 0.0, -q, q)
+    unit = np.asarray(q, dtype=float)
+    unit = unit / np.linalg.norm(unit, axis=-1, keepdims=True)
+    return np.where(unit[..., :1] < 0.0, -unit, unit)
 
 
 def quat_multiply(p: ArrayLike, q: ArrayLike) -> FloatArray:

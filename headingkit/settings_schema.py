@@ -39,7 +39,7 @@ def section_model(settings_cls: type, exclude: frozenset[str] = frozenset()) -> 
         else:
             default = ...
         fields[field.name] = (hints[field.name], default)
-    return create_model(  # type: ignore[call-overload,no-any-return]
+    return create_model(
         settings_cls.__name__ + "Section",
         __config__=ConfigDict(extra="forbid", frozen=True),
         __doc__=settings_cls.__doc__,
@@ -52,7 +52,8 @@ def build_settings(settings_cls: type[T], section: BaseModel | dict[str, Any] | 
     if section is None:
         return settings_cls(**overrides)
     if isinstance(section, dict):
-        section = section_model(settings_cls).model_validate(section)
+        model: type = settings_cls  # a class is hashable (the cache key); mypy cannot tell for a bare type[T]
+        section = section_model(model).model_validate(section)
     return settings_cls(**{**dict(section), **overrides})
 
 

@@ -19,7 +19,7 @@ import time
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 from headingkit.config import VehicleConfig
 from headingkit.errors import SourceError
@@ -91,7 +91,9 @@ def with_can_overrides(config: VehicleConfig, mode: Mode) -> VehicleConfig:
     """The config with a :class:`LiveBus`'s interface/channel overrides applied (unchanged otherwise)."""
     if not isinstance(mode, LiveBus):
         return config
-    changes = {k: v for k, v in (("interface", mode.interface), ("channel", mode.channel)) if v is not None}
+    changes: dict[str, Any] = {
+        k: v for k, v in (("interface", mode.interface), ("channel", mode.channel)) if v is not None
+    }
     return dataclasses.replace(config, can=dataclasses.replace(config.can, **changes)) if changes else config
 
 
@@ -99,7 +101,9 @@ def simulated_drive(sim: Simulation, config: VehicleConfig, *, t0: float) -> Sim
     """The simulated vehicle's drive for ``config``: its mounting and location, the simulated vehicle's sensor
     errors (:data:`~headingkit.vehicle.SIMULATED_VEHICLE_ERRORS_SEED`), WMM evaluated at the date ``t0`` (UNIX s)."""
     loc = config.location
-    location = (loc.lat_deg, loc.lon_deg, loc.alt_m) if loc.lat_deg is not None and loc.lon_deg is not None else None
+    where: dict[str, Any] = {}
+    if loc.lat_deg is not None and loc.lon_deg is not None:
+        where["location"] = (loc.lat_deg, loc.lon_deg, loc.alt_m)
     return simulate(
         sim.scenario,
         duration_s=sim.duration_s,
@@ -107,7 +111,7 @@ def simulated_drive(sim: Simulation, config: VehicleConfig, *, t0: float) -> Sim
         errors_seed=SIMULATED_VEHICLE_ERRORS_SEED,
         mounting=config.mounting.rotation,
         decimal_year=data_decimal_year(t0) or DEFAULT_DECIMAL_YEAR,
-        **({"location": location} if location is not None else {}),
+        **where,
     )
 
 

@@ -151,7 +151,7 @@ def estimate_alignment(
     starts = [np.eye(3), _project_so3(m if np.linalg.det(m) > 0 else -m)]
     # The identity hypothesis: R = I, only δ fitted (or none).
     r_id = np.arcsin(np.clip(np.einsum("ij,ij->i", d, c), -1.0, 1.0))
-    dip_id = float(np.median(r_id)) if fit_dip else float(np.radians(dip_deg))
+    dip_id = float(np.median(r_id)) if dip_deg is None else float(np.radians(dip_deg))
     r_id = r_id - dip_id
     scale = 3.0 * max(1.4826 * float(np.median(np.abs(r_id - np.median(r_id)))), 1e-12)
     sols = [_gauss_newton(c, d, st, dip_id, fit_dip=fit_dip, iterations=iterations) for st in starts]

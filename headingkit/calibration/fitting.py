@@ -11,6 +11,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass, replace
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -345,7 +346,7 @@ def _finish_sphere(
     reason: str,
     field_strength: float | None,
     dip_deg: float | None,
-    common: dict,
+    common: dict[str, Any],
     settings: FitSettings,
 ) -> Calibration:
     warnings: list[str] = []
@@ -448,7 +449,7 @@ def _fit_planar_family(
     field_strength: float | None,
     dip_deg: float | None,
     planarity: float,
-    common: dict,
+    common: dict[str, Any],
     settings: FitSettings,
 ) -> Calibration:
     have_ref = a is not None and field_strength is not None and dip_deg is not None
@@ -486,7 +487,7 @@ def _ground_choice(
         for cv in candidates
     }
     # Compare on the fitted (sensor-space) residuals with one common Cauchy scale.
-    out = {cv: np.ravel(f.output_residuals) for cv, f in fits.items()}
+    out = {cv: np.ravel(_output_residuals(f)) for cv, f in fits.items()}
     scale = 3.0 * min(robust_sigma(r, 1e-12 * field_strength) for r in out.values())
     rms = {cv: float(np.sqrt(np.mean(scale**2 * np.log1p((r / scale) ** 2)))) for cv, r in out.items()}
     conv = min(rms, key=lambda cv: rms[cv])
@@ -518,6 +519,12 @@ def _ground_choice(
     if pf.used.sum() < len(m):
         warnings.append(f"{len(m) - int(pf.used.sum())} samples with dynamic acceleration left out")
     return _PlanarChoice("ground", pf, reason, unpack_fn, dip_deg, warnings)
+
+
+def _output_residuals(pf: PlanarFit) -> FloatArray:
+    if pf.output_residuals is None:  # pragma: no cover - fit_ground always sets them
+        raise CalibrationError("internal", "ground fit without sensor-space residuals")
+    return pf.output_residuals
 
 
 def _planar_choice(
@@ -559,7 +566,7 @@ def _finish_planar_family(
     choice: _PlanarChoice,
     field_strength: float | None,
     dip_deg: float | None,
-    common: dict,
+    common: dict[str, Any],
     settings: FitSettings,
 ) -> Calibration:
     """Gates, expected heading error, residual and coverage checks of a planar-family fit; the calibration."""

@@ -26,6 +26,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
+import numpy.typing as npt
 
 from headingkit.calibration.alignment import down_directions
 from headingkit.calibration.refine import MAD_TO_SIGMA, cauchy_weights, normal_stats, robust_lm, robust_sigma
@@ -178,7 +179,7 @@ def ground_unpack(theta: FloatArray, convention: str = "lower") -> tuple[FloatAr
     The ``m`` are the entries of the forward matrix ``M = K_c⁻¹`` (the sensor model's ``K_e``), lower-triangular
     or symmetric (then the upper entries mirror the lower ones).
     """
-    return np.linalg.inv(forward_matrix(theta, convention)), theta[6:9]
+    return np.asarray(np.linalg.inv(forward_matrix(theta, convention)), dtype=float), theta[6:9]
 
 
 def _symmetric_part(m: FloatArray) -> FloatArray:
@@ -271,7 +272,7 @@ def fit_ground(
     )
 
 
-def _stride(n: int, max_samples: int) -> FloatArray:
+def _stride(n: int, max_samples: int) -> npt.NDArray[np.int64]:
     """Indices of an evenly strided subset of at most ``max_samples`` of ``n`` samples."""
     return np.arange(n) if n <= max_samples else np.linspace(0, n - 1, max_samples).astype(np.int64)
 
@@ -324,7 +325,7 @@ def _output_error(
 
     sub = _stride(len(m), max_samples)
     resid_sub = make_resid(m[sub], d[sub])
-    m_start = np.linalg.inv(k_start)
+    m_start: FloatArray = np.asarray(np.linalg.inv(k_start), dtype=float)
     if convention == "symmetric":
         m_start = _symmetric_part(m_start)
     theta0 = np.concatenate([m_start[_TRIL], b_start])

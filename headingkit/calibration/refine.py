@@ -196,7 +196,7 @@ def normal_stats(jac: FloatArray, r: FloatArray, weights: FloatArray) -> tuple[F
     d = np.sqrt(np.clip(np.diag(normal), 1e-300, None))
     ev = np.linalg.eigvalsh(normal / np.outer(d, d))
     condition = float(np.sqrt(ev[-1] / ev[0])) if ev[0] > 0 else float("inf")
-    return s2 * np.linalg.pinv(normal), condition, s2
+    return np.asarray(s2 * np.linalg.pinv(normal), dtype=float), condition, s2
 
 
 def cauchy_weights(r: FloatArray, f_scale: float) -> FloatArray:

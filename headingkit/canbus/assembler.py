@@ -113,7 +113,7 @@ class SampleAssembler:
         self._value: dict[str, FloatArray] = {}
         self._t: dict[str, float] = {}
         self._fresh = {"accel": False, "mag": False, "speed": False}
-        self._stale = dict.fromkeys(ALL_SENSORS, False)
+        self._stale: dict[str, bool] = dict.fromkeys(ALL_SENSORS, False)
         self._latest = -math.inf
 
     def push(self, reading: Reading) -> ImuSample | None:

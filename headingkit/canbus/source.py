@@ -543,7 +543,9 @@ def open_simulation(
     return source
 
 
-def replay_samples(path: str | os.PathLike[str] | Path, settings: CanSettings) -> tuple[list[ImuSample], dict]:
+def replay_samples(
+    path: str | os.PathLike[str] | Path, settings: CanSettings
+) -> tuple[list[ImuSample], dict[str, Any]]:
     """Convenience: every sample of a log file and the final status."""
     with open_replay(path, settings) as src:
         samples = list(src)

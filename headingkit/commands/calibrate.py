@@ -211,6 +211,7 @@ def register(app: typer.Typer) -> None:
             field_strength = field.field_strength_ut if field_strength is None else field_strength
             dip_deg = field.dip_deg if dip_deg is None else dip_deg
             extra["wmm"] = f"H {field.field_strength_ut:.2f} µT, dip {field.dip_deg:.2f}° at {lat_deg}, {lon_deg}"
+        acc: FloatArray | None
         if demo:
             mag, acc, h_demo, dip_demo, extra = _demo(seed)
             field_strength = field_strength if field_strength is not None else h_demo
@@ -224,7 +225,7 @@ def register(app: typer.Typer) -> None:
         cal = fit(
             mag, accel=acc, model=model, field_strength=field_strength, dip_deg=dip_deg, settings=settings, units=units
         )
-        if demo:
+        if demo and field_strength is not None and dip_deg is not None:  # always set by the demo
             extra["demo_max_heading_error_deg"] = round(_demo_heading_check(cal, field_strength, dip_deg), 4)
         if out is not None:
             cal.save(out)

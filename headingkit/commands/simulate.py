@@ -154,9 +154,9 @@ def register(app: typer.Typer) -> None:
         if json_out:
             print_json(summary)
         else:
-            for path, count in written.items():
-                unit = "samples" if path.endswith(".csv") else "frames"
-                stderr.print(f"wrote {path}: {count} {unit}", highlight=False)
+            for written_path, count in written.items():
+                unit = "samples" if written_path.endswith(".csv") else "frames"
+                stderr.print(f"wrote {written_path}: {count} {unit}", highlight=False)
             stderr.print(
                 f"{scenario}, seed {seed}: {drive.duration_s:.1f} s at {rate:g} Hz, H = "
                 f"{drive.field.field_strength_ut:.2f} µT, declination {drive.field.declination_deg:+.2f}°, "

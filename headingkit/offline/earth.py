@@ -119,17 +119,17 @@ def fit_earth(
             f"earth-frame fit: forward matrix condition {cond:.3g} (maximum {max_condition:g}) or a mirrored axis: "
             "the attitude and the magnetometer do not agree (wrong mounting, location or attitude source?)",
         )
-    k = np.linalg.inv(forward)
+    k: FloatArray = np.asarray(np.linalg.inv(forward), dtype=float)
     rot, lower = _split(k)
     # Parameter covariance: per output axis j, θ_j = (M_j0, M_j1, M_j2, b_j) with Cov = σ² (Xᵀ W X)⁻¹.
     xtwx = (design * w[:, None]).T @ design
-    block = sigma**2 * np.linalg.inv(xtwx)
+    block = np.asarray(sigma**2 * np.linalg.inv(xtwx), dtype=float)
     cov = np.kron(np.eye(3), block)
     theta = np.concatenate([np.append(forward[j], b[j]) for j in range(3)])
 
     def unpack(th: FloatArray) -> tuple[FloatArray, FloatArray]:
         t = th.reshape(3, 4)
-        return np.linalg.inv(t[:, :3]), t[:, 3]
+        return np.asarray(np.linalg.inv(t[:, :3]), dtype=float), t[:, 3]
 
     sigma_deg = heading_sigma_deg(
         unpack, theta, cov, rotation=np.eye(3), field_strength=field_strength, dip_deg=dip_deg

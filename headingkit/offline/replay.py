@@ -47,6 +47,7 @@ from headingkit.offline.replay_files import (
 )
 from headingkit.pipeline import Pipeline
 from headingkit.recording import Recorder, RecordingSettings
+from headingkit.recording.sink import RecordSink
 
 __all__ = ["COPIED_TOPICS", "ReplayResult", "heading_stats", "replay"]
 
@@ -201,7 +202,7 @@ class _Job:
     progress: ProgressCallback | None
     block_samples: int
 
-    def pipeline(self, recorder: Any) -> Pipeline:
+    def pipeline(self, recorder: RecordSink) -> Pipeline:
         return Pipeline(
             self.config, self.calibration, recorder=recorder, recalibration=self.recalibration, persist=False
         )

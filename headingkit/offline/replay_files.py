@@ -32,7 +32,7 @@ import traceback
 from collections.abc import Iterator, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, BinaryIO, Protocol
+from typing import IO, TYPE_CHECKING, Any, Protocol
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -42,7 +42,7 @@ from headingkit.recording import Recorder, RecordingSettings, Table, open_record
 from headingkit.recording.sink import RecordSink
 
 if TYPE_CHECKING:
-    from headingkit.calibration import Calibration
+    from headingkit.recal.residual import CalibrationLike
 
 __all__ = [
     "COPIED_TOPICS",
@@ -135,7 +135,7 @@ class RecorderCalls(RecordSink):
     def log(self, level: int | str, text: str, t_ns: int, **kwargs: Any) -> None:
         self._calls.append(("log", (level, text, t_ns), kwargs))
 
-    def attach_calibration(self, calibration: Calibration, t_ns: int) -> None:
+    def attach_calibration(self, calibration: CalibrationLike, t_ns: int) -> None:
         self._calls.append(("attach_calibration", (calibration, t_ns), {}))
 
     def take(self) -> Calls:
@@ -381,7 +381,7 @@ class _Channel:
     :class:`EOFError`.
     """
 
-    def __init__(self, reader: BinaryIO, writer: BinaryIO) -> None:
+    def __init__(self, reader: IO[bytes], writer: IO[bytes]) -> None:
         self._reader = reader
         self._writer = writer
         self._outbox: queue.SimpleQueue[bytes | None] = queue.SimpleQueue()
@@ -476,7 +476,7 @@ class _InWorker:
         self._channel.close()
         self._process.wait(timeout=30.0)
         self._close_pipes()
-        return value  # type: ignore[no-any-return]
+        return value
 
     def abort(self) -> None:
         self._channel.stop()

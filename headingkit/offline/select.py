@@ -17,7 +17,7 @@ import ast
 import datetime as _dt
 import math
 from collections.abc import Callable
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -48,8 +48,13 @@ FIELDS: dict[str, str] = {
 """Per-sample fields an expression may use, with their meaning and unit."""
 
 _FUNCS: dict[str, Callable[..., np.ndarray]] = {"abs": np.abs, "min": np.minimum, "max": np.maximum}
-_BINOPS = {ast.Add: np.add, ast.Sub: np.subtract, ast.Mult: np.multiply, ast.Div: np.divide}
-_CMPS = {
+_BINOPS: dict[type[ast.operator], Callable[[Any, Any], np.ndarray]] = {
+    ast.Add: np.add,
+    ast.Sub: np.subtract,
+    ast.Mult: np.multiply,
+    ast.Div: np.divide,
+}
+_CMPS: dict[type[ast.cmpop], Callable[[Any, Any], np.ndarray]] = {
     ast.Lt: np.less,
     ast.LtE: np.less_equal,
     ast.Gt: np.greater,
@@ -175,7 +180,7 @@ def evaluate(expression: str, drive: DriveData) -> np.ndarray:
             if isinstance(node.op, ast.Not):
                 return ~boolean(ev(node.operand), node.operand)
             if isinstance(node.op, ast.USub):
-                return np.negative(ev(node.operand))
+                return np.negative(np.asarray(ev(node.operand)))
             if isinstance(node.op, ast.UAdd):
                 return ev(node.operand)
             raise bad(node)
@@ -189,7 +194,7 @@ def evaluate(expression: str, drive: DriveData) -> np.ndarray:
                 if type(op) not in _CMPS:
                     raise bad(node)
                 right = ev(comp)
-                out &= np.asarray(_CMPS[type(op)](left, right), dtype=bool)
+                out &= np.asarray(_CMPS[type(op)](left, right), dtype=np.bool_)
                 left = right
             return out
         if (

@@ -133,7 +133,9 @@ def evaluate_candidate(
     if not math.isfinite(fit_res) or fit_res > settings.max_fit_residual:
         return GateResult(False, "fit_residual_too_high", m)
 
-    h_ref = context.wmm_field_strength if context.wmm_field_strength is not None else float(incumbent.field_strength)
+    h_ref: float | None = (
+        context.wmm_field_strength if context.wmm_field_strength is not None else float(incumbent.field_strength)
+    )
     if model == "planar":
         h_ref = None if context.wmm_dip_rad is None or h_ref is None else h_ref * math.cos(context.wmm_dip_rad)
     if h_ref is not None:

@@ -76,7 +76,7 @@ class _OneSampleApply:
         self._calibration = calibration
         self._hard_iron: np.ndarray | None = None
         self._matrix_t: np.ndarray | None = None
-        if isinstance(calibration, Calibration) and type(calibration).apply is Calibration.apply:
+        if isinstance(calibration, Calibration) and getattr(type(calibration), "apply", None) is Calibration.apply:
             self._hard_iron = calibration.hard_iron
             self._matrix_t = calibration.matrix.T
 

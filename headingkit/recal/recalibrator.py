@@ -346,8 +346,8 @@ class Recalibrator:
                     self._set_state(RecalState.OK, t)
                     self.monitor.reset_detector()
                     self.coverage = None
-                    metrics = {"level": sample.level}
-                    events.append(self._event(t, EventKind.REJECTED, "drift_cleared", self.calibration, metrics))
+                    cleared: dict[str, Any] = {"level": sample.level}
+                    events.append(self._event(t, EventKind.REJECTED, "drift_cleared", self.calibration, cleared))
                     return
             else:
                 self._t_below = None

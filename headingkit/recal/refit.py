@@ -116,7 +116,7 @@ def keep_alignment(candidate: CalibrationLike, incumbent: CalibrationLike) -> Ca
         return candidate
     m_old = np.asarray(incumbent.rotation) @ np.asarray(incumbent.soft_iron)
     r_new = nearest_rotation(m_old @ np.linalg.inv(np.asarray(candidate.soft_iron)))
-    return dataclasses.replace(candidate, rotation=r_new)  # type: ignore[type-var]
+    return dataclasses.replace(candidate, rotation=r_new)
 
 
 def fit_hard_iron_update(

@@ -27,12 +27,16 @@ from headingkit.conventions import FloatArray
 class CalibrationLike(Protocol):
     """What the recalibration needs of a :class:`headingkit.calibration.Calibration`."""
 
-    soft_iron: FloatArray
-    hard_iron: FloatArray
-    rotation: FloatArray
-    field_strength: float
-    residual_rms: float
-
+    @property
+    def soft_iron(self) -> FloatArray: ...
+    @property
+    def hard_iron(self) -> FloatArray: ...
+    @property
+    def rotation(self) -> FloatArray: ...
+    @property
+    def field_strength(self) -> float: ...
+    @property
+    def residual_rms(self) -> float: ...
     def apply(self, mag: ArrayLike) -> FloatArray: ...
 
 

@@ -115,7 +115,8 @@ class FastWriter(Writer):
             and all(hasattr(stats, a) for a in ("message_count", "message_start_time", "channel_message_counts"))
             and all(hasattr(builder, a) for a in ("record_writer", "message_indices", "num_messages"))
         )
-        self._fast = (stats, builder, chunk_size, finalize) if usable else None
+        # mcap's Writer keeps these private and untyped: held as Any, used only when all of them are there
+        self._fast: tuple[Any, Any, Any, Any] | None = (stats, builder, chunk_size, finalize) if usable else None
         own = ("compression", "enable_crcs", "flush", "stream", "record_builder", "index_types", "chunk_indices")
         self._own_chunks = usable and all(hasattr(self, f"_Writer__{name}") for name in own)
 
@@ -210,7 +211,7 @@ class FastWriter(Writer):
         records = builder.record_writer
         offsets = records.count + np.arange(n, dtype=np.int64) * record.itemsize
         index.add_block(log_times, offsets)
-        records.write(memoryview(out).cast("B"))  # the record bytes, without an intermediate bytes copy
+        records.write(out.data.cast("B"))  # the record bytes, without an intermediate bytes copy
         if records.count > chunk_size:
             finalize()
 

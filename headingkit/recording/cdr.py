@@ -200,6 +200,8 @@ class Layout:
             rows["timestamp.sec"] = sec
             rows["timestamp.nanosec"] = nsec
         fields = self.dtype.fields
+        if fields is None:  # pragma: no cover - a layout's dtype is always structured
+            raise RecordingError(f"{self.type_name}: not a structured layout")
         n = t.shape[0]
         for name, values in columns.items():
             if name not in fields or name in self._consts or name == "_cdr":

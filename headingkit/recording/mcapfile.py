@@ -198,7 +198,7 @@ def _decompress(compression: str, data: bytes | memoryview, size: int) -> bytes:
         if decompressor is None:
             decompressor = _per_thread.zstd = zstandard.ZstdDecompressor()
         try:
-            return decompressor.decompress(data, max_output_size=size)  # type: ignore[no-any-return]
+            return decompressor.decompress(data, max_output_size=size)
         except zstandard.ZstdError as err:
             raise _Corrupt(f"zstd data does not decompress ({err})") from err
     if compression == "lz4":
@@ -430,8 +430,8 @@ def _read_summary(f: BinaryIO, path: Path, size: int) -> McapContents | None:
             return None  # counts, or messages outside indexed chunks, need a full walk
         for index in attachment_indexes:
             out.attachments.append(_record_at(f, index.offset, index.length, Opcode.ATTACHMENT, Attachment))
-        for index in metadata_indexes:
-            out.metadata.append(_record_at(f, index.offset, index.length, Opcode.METADATA, Metadata))
+        for meta in metadata_indexes:
+            out.metadata.append(_record_at(f, meta.offset, meta.length, Opcode.METADATA, Metadata))
     except _Corrupt:
         return None
     out.message_counts = dict(stats.channel_message_counts)

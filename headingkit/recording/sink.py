@@ -20,7 +20,7 @@ from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
 from numpy.typing import ArrayLike
 
 if TYPE_CHECKING:
-    from headingkit.calibration import Calibration
+    from headingkit.recal.residual import CalibrationLike
 
 __all__ = ["RecordSink"]
 
@@ -42,6 +42,6 @@ class RecordSink(Protocol):
         """A ``/log`` line (level: a name such as ``"warning"``, a foxglove level 0..5 or a Python logging level)."""
         ...
 
-    def attach_calibration(self, calibration: Calibration, t_ns: int) -> object:
+    def attach_calibration(self, calibration: CalibrationLike, t_ns: int) -> object:
         """The calibration live from ``t_ns`` on (attached to the recording; the result, if any, is not used)."""
         ...
