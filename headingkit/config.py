@@ -37,6 +37,7 @@ from headingkit.canbus.settings import CanOutputSettings, CanSettings
 from headingkit.conventions import FloatArray, matrix_from_euler_deg
 from headingkit.errors import ConfigError
 from headingkit.fusion.settings import FusionSettings
+from headingkit.ranges import check_range
 from headingkit.recal.settings import RecalSettings
 from headingkit.recording.settings import RecordingSettings
 from headingkit.settings_schema import build_settings, section_model, settings_to_dict
@@ -63,9 +64,7 @@ class MountingSettings:
 
     def __post_init__(self) -> None:
         for name in ("roll_deg", "pitch_deg", "yaw_deg"):
-            value = getattr(self, name)
-            if not (np.isfinite(value) and -360.0 <= value <= 360.0):
-                raise ConfigError(f"mounting.{name} (={value}) must be a finite angle in [-360, 360] deg")
+            check_range("mounting", name, getattr(self, name), -360.0, 360.0)
         if self.matrix is not None:
             try:
                 m = np.asarray(self.matrix, dtype=float)
@@ -106,12 +105,14 @@ class LocationSettings:
     def __post_init__(self) -> None:
         if (self.lat_deg is None) != (self.lon_deg is None):
             raise ConfigError("location: give both lat_deg and lon_deg, or neither")
-        if self.lat_deg is not None and not -90.0 <= self.lat_deg <= 90.0:
-            raise ConfigError(f"location.lat_deg (={self.lat_deg}) must be in [-90, 90]")
-        if self.lon_deg is not None and not -180.0 <= self.lon_deg <= 180.0:
-            raise ConfigError(f"location.lon_deg (={self.lon_deg}) must be in [-180, 180]")
-        if self.declination_deg is not None and not -180.0 <= self.declination_deg <= 180.0:
-            raise ConfigError(f"location.declination_deg (={self.declination_deg}) must be in [-180, 180]")
+        for name, low, high in (
+            ("lat_deg", -90.0, 90.0),
+            ("lon_deg", -180.0, 180.0),
+            ("declination_deg", -180.0, 180.0),
+        ):
+            if getattr(self, name) is not None:
+                check_range("location", name, getattr(self, name), low, high)
+        check_range("location", "alt_m", self.alt_m, -1000.0, 850_000.0)
 
     @property
     def has_position(self) -> bool:

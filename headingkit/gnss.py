@@ -27,14 +27,10 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from headingkit.conventions import FloatArray, wrap_pi
-from headingkit.errors import ConfigError, InputError
+from headingkit.errors import InputError
+from headingkit.ranges import check_range
 
 __all__ = ["GnssCourse", "GnssFixes", "GnssSettings", "course_references"]
-
-
-def _check(name: str, value: float, low: float, high: float) -> None:
-    if not (isinstance(value, int | float) and math.isfinite(value) and low <= value <= high):
-        raise ConfigError(f"gnss.{name} (={value!r}) must be in [{low}, {high}]")
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
@@ -63,12 +59,12 @@ class GnssSettings:
     max_sigma_deg: float = 2.0
 
     def __post_init__(self) -> None:
-        _check("min_speed_mps", self.min_speed_mps, 0.1, 100.0)
-        _check("max_yaw_rate_dps", self.max_yaw_rate_dps, 0.0, 360.0)
-        _check("max_course_rate_dps", self.max_course_rate_dps, 0.0, 360.0)
-        _check("velocity_sigma_mps", self.velocity_sigma_mps, 0.0, 10.0)
-        _check("sigma_floor_deg", self.sigma_floor_deg, 0.0, 45.0)
-        _check("max_sigma_deg", self.max_sigma_deg, 0.01, 180.0)
+        check_range("gnss", "min_speed_mps", self.min_speed_mps, 0.1, 100.0)
+        check_range("gnss", "max_yaw_rate_dps", self.max_yaw_rate_dps, 0.0, 360.0)
+        check_range("gnss", "max_course_rate_dps", self.max_course_rate_dps, 0.0, 360.0)
+        check_range("gnss", "velocity_sigma_mps", self.velocity_sigma_mps, 0.0, 10.0)
+        check_range("gnss", "sigma_floor_deg", self.sigma_floor_deg, 0.0, 45.0)
+        check_range("gnss", "max_sigma_deg", self.max_sigma_deg, 0.01, 180.0)
 
 
 def _column(values: ArrayLike, n: int, name: str) -> FloatArray:

@@ -3,9 +3,13 @@
 Every stage's settings dataclass validates its numeric fields in ``__post_init__`` through :func:`check_range`, so
 a bad value reads the same wherever it comes from (a TOML key, a keyword argument, a command-line option)::
 
-    FusionSettings.update_rate_hz (=-1.0) must be in (0.0, 1000.0]
-    RecordingSettings.chunk_size_kb (=1.5) must be an integer in [16, 65536]
-    RecalSettings.persist_s (='3') must be a number in (0.0, 3600.0]
+    fusion.update_rate_hz (=-1.0) must be in (0.0, 1000.0]
+    recording.chunk_size_kb (=1.5) must be an integer in [16, 65536]
+    recalibration.persist_s (='3') must be a number in (0.0, 3600.0]
+
+The owner is the settings' vehicle-config section (``fusion``, ``recalibration``, ``recording``, ``can``,
+``can_output``, ``location``, ``mounting``, ``gnss``), so the message names the TOML key to fix; settings that are
+no section of their own (``SignalMapping``, ``FitSettings``, ``GnssErrors``, …) are named by their class.
 
 Rules: booleans are not numbers; NaN is never in range; an infinite value is in range only when the interval is
 closed at that infinity (``high=math.inf``, ``high_open=False``).
@@ -47,7 +51,7 @@ def check_range(
     """Raise :class:`ConfigError` unless ``value`` is a number (an int with ``integer``) inside the interval.
 
     Args:
-        owner: the settings class (``"FusionSettings"``), named in the message with the field.
+        owner: the settings' config section (``"fusion"``) or class (``"FitSettings"``), named with the field.
         name: the field.
         value: the value to check (any object: a wrong type is reported, not raised as ``TypeError``).
         low, high: the bounds, in the field's unit (``math.inf`` for none).

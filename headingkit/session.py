@@ -27,6 +27,7 @@ from headingkit.canbus.records import frames_to_columns
 from headingkit.config import VehicleConfig
 from headingkit.errors import ConfigError, InputError, SourceError
 from headingkit.pipeline import BlockOutput, Pipeline
+from headingkit.ranges import check_range
 from headingkit.recal.events import RecalState
 from headingkit.recording import Recorder
 from headingkit.recording.sink import RecordSink
@@ -268,8 +269,7 @@ class SessionPlan:
     block_ms: float = 100.0
 
     def __post_init__(self) -> None:
-        if not 10.0 <= self.block_ms <= 1000.0:
-            raise InputError(f"--block-ms {self.block_ms} must be in [10, 1000] ms")
+        check_range("SessionPlan", "block_ms", self.block_ms, 10, 1000)
 
 
 @dataclass(slots=True)

@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import ast
 import math
 import re
+from pathlib import Path
 
 import pytest
 
@@ -49,13 +51,13 @@ def test_infinity_only_where_the_interval_is_closed_at_infinity() -> None:
 @pytest.mark.parametrize(
     ("make", "prefix"),
     [
-        (lambda: FusionSettings(update_rate_hz=0.0), "FusionSettings.update_rate_hz (=0.0) must be in (0.0, 1000.0]"),
-        (lambda: FusionSettings(max_block_samples=2.0), "FusionSettings.max_block_samples (=2.0) must be an integer"),
-        (lambda: RecalSettings(persist_s=-1.0), "RecalSettings.persist_s (=-1.0) must be in (0.0, 3600.0]"),
-        (lambda: RecalSettings(bin_capacity=2.5), "RecalSettings.bin_capacity (=2.5) must be an integer"),
-        (lambda: RecordingSettings(zstd_level=30), "RecordingSettings.zstd_level (=30) must be in [1, 19]"),
-        (lambda: CanSettings(max_acc=-1.0), "CanSettings.max_acc (=-1.0) must be in [1.0, 10000.0]"),
-        (lambda: CanOutputSettings(priority=8), "CanOutputSettings.priority (=8) must be in [0, 7]"),
+        (lambda: FusionSettings(update_rate_hz=0.0), "fusion.update_rate_hz (=0.0) must be in (0.0, 1000.0]"),
+        (lambda: FusionSettings(max_block_samples=2.0), "fusion.max_block_samples (=2.0) must be an integer"),
+        (lambda: RecalSettings(persist_s=-1.0), "recalibration.persist_s (=-1.0) must be in (0.0, 3600.0]"),
+        (lambda: RecalSettings(bin_capacity=2.5), "recalibration.bin_capacity (=2.5) must be an integer"),
+        (lambda: RecordingSettings(zstd_level=30), "recording.zstd_level (=30) must be in [1, 19]"),
+        (lambda: CanSettings(max_acc=-1.0), "can.max_acc (=-1.0) must be in [1.0, 10000.0]"),
+        (lambda: CanOutputSettings(priority=8), "can_output.priority (=8) must be in [0, 7]"),
         (
             lambda: SignalMapping(message="M", signals=("x", "y", "z"), unit="deg/s", timeout_ms=0.0),
             "SignalMapping.timeout_ms (=0.0) must be in [1.0, 10000.0]",
@@ -67,3 +69,26 @@ def test_every_settings_object_uses_the_one_format(make: object, prefix: str) ->
     with pytest.raises(ConfigError) as info:
         make()  # type: ignore[operator]
     assert str(info.value).startswith(prefix)
+
+
+def test_no_settings_object_writes_its_own_range_message() -> None:
+    """Every ``__post_init__`` in the package reports ranges through check_range: none spells "must be in" itself,
+    and no module keeps a private range checker."""
+    root = Path(__file__).resolve().parents[1] / "headingkit"
+    offenders = []
+    for path in sorted(root.rglob("*.py")):
+        if path.name == "ranges.py":
+            continue
+        tree = ast.parse(path.read_text(encoding="utf-8"))
+        for node in ast.walk(tree):
+            if isinstance(node, ast.FunctionDef) and node.name in ("_check", "_check_range", "check_range"):
+                offenders.append(f"{path.name}: own range checker {node.name}")
+            if isinstance(node, ast.FunctionDef) and node.name == "__post_init__":
+                for inner in ast.walk(node):
+                    if (
+                        isinstance(inner, ast.Constant)
+                        and isinstance(inner.value, str)
+                        and "must be in " in inner.value
+                    ):
+                        offenders.append(f"{path.name}:{inner.lineno}: {inner.value!r}")
+    assert offenders == []

@@ -35,6 +35,7 @@ from numpy.typing import ArrayLike
 
 from headingkit.conventions import FloatArray
 from headingkit.errors import ConfigError, InputError
+from headingkit.ranges import check_range
 
 MODELS = ("identity", "offset", "diag", "full", "planar", "ground")
 """Every model name a calibration can carry."""
@@ -116,8 +117,7 @@ class Calibration:
             raise ConfigError(f"calibration field_strength (={self.field_strength}) must be finite and > 0")
         if self.model not in MODELS:
             raise ConfigError(f"calibration model (={self.model!r}) must be one of {', '.join(MODELS)}")
-        if not 0.0 <= self.coverage <= 1.0:
-            raise ConfigError(f"calibration coverage (={self.coverage}) must be in [0, 1]")
+        check_range("calibration", "coverage", self.coverage, 0, 1)
         if abs(np.linalg.det(self.rotation) - 1.0) > 1e-6:
             raise ConfigError("calibration rotation must be a proper rotation matrix (det = +1)")
         if abs(np.linalg.det(self.soft_iron)) < 1e-12:

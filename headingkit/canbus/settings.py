@@ -198,7 +198,7 @@ class GnssMapping:
             )
         if self.protocol == "dbc" and not self.course_message:
             raise ConfigError("GnssMapping.course_message must name the DBC message of the course (protocol 'dbc')")
-        _check_range("GnssMapping", "position_timeout_ms", self.position_timeout_ms, 1.0, 600_000.0)
+        check_range("GnssMapping", "position_timeout_ms", self.position_timeout_ms, 1.0, 600_000.0)
 
     def course_factor(self) -> float:
         """Factor from the DBC-scaled course to rad."""
@@ -288,14 +288,14 @@ class CanSettings:
             raise ConfigError(f"CanSettings.profile (={self.profile!r}) must be one of {', '.join(PROFILES)}")
         if self.j1939_axes not in J1939_AXES:
             raise ConfigError(f"CanSettings.j1939_axes (={self.j1939_axes!r}) must be one of {', '.join(J1939_AXES)}")
-        check_range("CanSettings", "bitrate", self.bitrate, 10_000, 8_000_000, integer=True)
-        check_range("CanSettings", "max_gyro_rad_s", self.max_gyro_rad_s, 0.1, 1000.0)
-        check_range("CanSettings", "max_acc", self.max_acc, 1.0, 10_000.0)
-        check_range("CanSettings", "max_mag_ut", self.max_mag_ut, 1.0, 1e6)
-        check_range("CanSettings", "max_speed_mps", self.max_speed_mps, 1.0, 1000.0)
-        check_range("CanSettings", "reconnect_max_s", self.reconnect_max_s, 0.01, 600.0)
-        check_range("CanSettings", "queue_size", self.queue_size, 10, 10_000_000, integer=True)
-        check_range("CanSettings", "receive_batch_ms", self.receive_batch_ms, 0.0, 1000.0)
+        check_range("can", "bitrate", self.bitrate, 10_000, 8_000_000, integer=True)
+        check_range("can", "max_gyro_rad_s", self.max_gyro_rad_s, 0.1, 1000.0)
+        check_range("can", "max_acc", self.max_acc, 1.0, 10_000.0)
+        check_range("can", "max_mag_ut", self.max_mag_ut, 1.0, 1e6)
+        check_range("can", "max_speed_mps", self.max_speed_mps, 1.0, 1000.0)
+        check_range("can", "reconnect_max_s", self.reconnect_max_s, 0.01, 600.0)
+        check_range("can", "queue_size", self.queue_size, 10, 10_000_000, integer=True)
+        check_range("can", "receive_batch_ms", self.receive_batch_ms, 0.0, 1000.0)
         if self.mag is None:
             object.__setattr__(self, "mag", default_mag(self.profile))
         for name in ("gyro", "accel", "mag"):
@@ -352,8 +352,8 @@ class CanOutputSettings:
     rate_of_turn: bool = True
 
     def __post_init__(self) -> None:
-        check_range("CanOutputSettings", "source_address", self.source_address, 0, 253, integer=True)
-        check_range("CanOutputSettings", "rate_hz", self.rate_hz, 0.1, 100.0)
-        check_range("CanOutputSettings", "priority", self.priority, 0, 7, integer=True)
+        check_range("can_output", "source_address", self.source_address, 0, 253, integer=True)
+        check_range("can_output", "rate_hz", self.rate_hz, 0.1, 100.0)
+        check_range("can_output", "priority", self.priority, 0, 7, integer=True)
         if self.reference not in ("true", "magnetic"):
             raise ConfigError(f"CanOutputSettings.reference (={self.reference!r}) must be 'true' or 'magnetic'")

@@ -147,8 +147,10 @@ def register(app: typer.Typer) -> None:
         block_ms: Annotated[
             float,
             typer.Option(
+                min=10.0,
+                max=1000.0,
                 help="Live buses: process the samples of this much wall time as one block (the heading "
-                "latency, ms; 10-1000)."
+                "latency, ms; 10-1000).",
             ),
         ] = 100.0,
         quiet: Annotated[bool, typer.Option(help="No live status display.")] = False,

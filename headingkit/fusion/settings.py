@@ -189,12 +189,12 @@ class FusionSettings:
         for f in fields(self):
             value = getattr(self, f.name)
             if f.name == "max_block_samples":
-                check_range("FusionSettings", f.name, value, 1, 100_000, integer=True)
+                check_range("fusion", f.name, value, 1, 100_000, integer=True)
             elif f.name in ranges:
                 low, high, low_open = ranges[f.name]
-                check_range("FusionSettings", f.name, value, low, high, low_open=low_open)
+                check_range("fusion", f.name, value, low, high, low_open=low_open)
         if self.declination_deg is not None:
-            check_range("FusionSettings", "declination_deg", self.declination_deg, -180.0, 180.0)
+            check_range("fusion", "declination_deg", self.declination_deg, -180.0, 180.0)
         has_lat, has_lon = self.latitude_deg is not None, self.longitude_deg is not None
         if has_lat != has_lon:
             raise ConfigError("FusionSettings: latitude_deg and longitude_deg must be given together")
@@ -203,8 +203,8 @@ class FusionSettings:
                 "FusionSettings: give either declination_deg (fixed) or latitude_deg/longitude_deg (WMM), not both"
             )
         if has_lat:
-            check_range("FusionSettings", "latitude_deg", self.latitude_deg, -90.0, 90.0)
-            check_range("FusionSettings", "longitude_deg", self.longitude_deg, -180.0, 180.0)
+            check_range("fusion", "latitude_deg", self.latitude_deg, -90.0, 90.0)
+            check_range("fusion", "longitude_deg", self.longitude_deg, -180.0, 180.0)
 
     def earth_field(self) -> EarthField | None:
         """WMM2025 field at the configured location (None without one). Raises InputError outside validity."""

@@ -136,7 +136,7 @@ class RecalSettings:
                 raise ConfigError(f"RecalSettings.{f.name} (={value!r}) must be true or false")
 
         def check(name: str, lo: float, hi: float, *, lo_open: bool = False) -> None:
-            check_range("RecalSettings", name, getattr(self, name), lo, hi, low_open=lo_open, integer=name in integers)
+            check_range("recalibration", name, getattr(self, name), lo, hi, low_open=lo_open, integer=name in integers)
 
         check("monitor_rate_hz", 0.0, 10_000.0)
         check("level_window_s", 0.0, 3600.0, lo_open=True)

@@ -53,7 +53,7 @@ class RecordingSettings:
     def __post_init__(self) -> None:
         if not isinstance(self.directory, str) or not self.directory.strip():
             raise ConfigError(f"recording.directory (={self.directory!r}) must be a non-empty path string")
-        owner = "RecordingSettings"
+        owner = "recording"
         check_range(owner, "max_file_size_mb", self.max_file_size_mb, 0.0, math.inf, high_open=True, note=" (0 = off)")
         check_range(owner, "max_duration_s", self.max_duration_s, 0.0, math.inf, high_open=True, note=" (0 = off)")
         check_range(owner, "chunk_flush_interval_s", self.chunk_flush_interval_s, 0, 60, low_open=True)

@@ -24,6 +24,7 @@ from scipy.signal import lfilter
 
 from headingkit.conventions import FloatArray
 from headingkit.errors import ConfigError
+from headingkit.ranges import check_range
 
 WGS84_A = 6378137.0
 """Semi-major axis, m."""
@@ -52,11 +53,8 @@ class GnssErrors:
 
     def __post_init__(self) -> None:
         for name in ("position_sigma_m", "position_white_m", "velocity_sigma_mps"):
-            value = getattr(self, name)
-            if not (np.isfinite(value) and 0.0 <= value <= 100.0):
-                raise ConfigError(f"GnssErrors.{name} (={value}) must be in [0, 100]")
-        if not (np.isfinite(self.position_tau_s) and 0.1 <= self.position_tau_s <= 1e5):
-            raise ConfigError(f"GnssErrors.position_tau_s (={self.position_tau_s}) must be in [0.1, 1e5] s")
+            check_range("GnssErrors", name, getattr(self, name), 0.0, 100.0)
+        check_range("GnssErrors", "position_tau_s", self.position_tau_s, 0.1, 1e5)
 
 
 @dataclass(frozen=True, slots=True, kw_only=True, eq=False)
