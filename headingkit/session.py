@@ -114,13 +114,15 @@ def run_session(
     summary = SessionSummary(source_name=source.name)
     wall0 = time.monotonic()
     t_first: float | None = None
+    ahead: list[can.Message] = []  # frames received after the last sample handed over: recorded with the next block
     try:
         while not source.finished:
             batch = _gather(source, poll_s)
-            all_frames = source.take_frames() if recorder is not None or can_logger is not None else []
+            new_frames = source.take_frames() if recorder is not None or can_logger is not None else []
             if can_logger is not None:
-                for msg in all_frames:
+                for msg in new_frames:
                     can_logger.on_message_received(msg)
+            all_frames, ahead = _frames_due(ahead + new_frames, batch, source.finished)
             done = False
             for samples, frames in _parts(batch, all_frames, MAX_BLOCK_S):
                 if recorder is not None and frames:
@@ -153,6 +155,25 @@ def run_session(
     if not summary.frames:
         summary.frames = int(summary.source_status.get("frames", {}).get("frames", 0))
     return summary
+
+
+def _frames_due(
+    frames: list[can.Message], samples: list[ImuSample], finished: bool
+) -> tuple[list[can.Message], list[can.Message]]:
+    """Split the received frames into those to record with this batch and those held for the next one.
+
+    Frames come in ahead of the samples decoded from them; a frame newer than the batch's last sample is held, so
+    that it is recorded with the block of its sample and the recording stays in time order. While no samples come
+    (a sensor that is gone), frames are not held longer than ``MAX_BLOCK_S`` of frame time; nothing is held once
+    the source has ended.
+    """
+    if finished or not frames:
+        return frames, []
+    limit = samples[-1].t if samples else frames[-1].timestamp - MAX_BLOCK_S
+    cut = len(frames)
+    while cut and frames[cut - 1].timestamp > limit:
+        cut -= 1
+    return frames[:cut], frames[cut:]
 
 
 def _parts(

@@ -355,10 +355,10 @@ def _payloads(buf: np.ndarray, offsets: np.ndarray, channel_id: int, size: int) 
     if int(offsets.min()) < 0 or int(offsets.max()) + stride > buf.shape[0]:
         raise _Corrupt("message index points outside its chunk")
     start = int(offsets[0])
-    if np.all(np.diff(offsets) == stride):  # back-to-back records (one written block): a reshape, no gather
+    if np.all(np.diff(offsets) == stride):  # back-to-back records: a reshape, no gather
         records = buf[start : start + n * stride].reshape(n, stride)
-    else:
-        records = buf[offsets[:, None] + np.arange(stride)]
+    else:  # records of several topics interleaved in time order: take each record-sized window at its offset
+        records = np.lib.stride_tricks.sliding_window_view(buf, stride)[offsets]
     # every record must be a Message of this channel with this channel's payload size
     expected = np.frombuffer(_MESSAGE_HEAD.pack(Opcode.MESSAGE, stride - 9, channel_id), dtype=np.uint8)
     heads = records[:, : expected.shape[0]]

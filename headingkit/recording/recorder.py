@@ -1,9 +1,17 @@
 """The MCAP recorder: one context manager every data-producing command writes through.
 
-``Recorder`` wraps mcap's :class:`~mcap.writer.Writer` (with a cheaper ``add_message``, see ``_fastchunk``) with a
-topic → channel cache (schemas and channels are registered on a topic's first message, as mcap's own protobuf
-writer does), JSON message encoding, zstd chunks, the vehicle config as metadata and the active calibration as an
-attachment, so every file describes itself.
+``Recorder`` writes through :class:`~headingkit.recording.mcapwriter.McapWriter` with a topic → channel cache:
+every topic of the run (``topics``) is registered when a file starts, so each file lists its topics even when
+some stay empty (``/calibration/events`` of a drive without events); a topic written without being listed is
+registered on its first message. Binary (CDR) blocks and JSON messages are collected for the open chunk and
+written, merged into log-time order, when it closes; the vehicle config goes in as metadata and the active
+calibration as an attachment, so every file describes itself.
+
+Time order
+    Within a chunk, messages are sorted by log time (equal times in topic order). A message older than what an
+    earlier chunk already holds — e.g. a 1 s residual statistic written after the next block's samples — is
+    written at the latest log time written so far; its ``timestamp`` field (and the MCAP publish time) keep its
+    own time. Log times therefore never decrease through a file (the MCAP conformance check).
 
 Crash safety
     The open chunk is closed, compressed, written and flushed to the OS (``Writer.flush()``) as soon as it spans
@@ -43,13 +51,12 @@ from typing import IO, Any
 import numpy as np
 import tomli_w
 from mcap.well_known import MessageEncoding, SchemaEncoding
-from mcap.writer import CompressionType
 from numpy.typing import ArrayLike
 
 from headingkit.errors import ConfigError, RecordingError
-from headingkit.recording._fastchunk import FastWriter
 from headingkit.recording.cdr import Layout
 from headingkit.recording.encoding import encode_message, stamp
+from headingkit.recording.mcapwriter import McapWriter, Messages
 from headingkit.recording.messages import log_level
 from headingkit.recording.settings import RecordingSettings
 from headingkit.recording.sink import RecordSink
@@ -65,7 +72,6 @@ RECORDING_METADATA = "headingkit.recording"
 CALIBRATION_ATTACHMENT = "calibration.toml"
 
 _VEHICLE_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]{0,63}$")
-_COMPRESSION = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none": CompressionType.NONE}
 _fdatasync = getattr(os, "fdatasync", os.fsync)
 
 
@@ -130,13 +136,17 @@ class _Syncer:
 class _OpenFile:
     path: Path
     stream: IO[bytes]
-    writer: FastWriter
+    writer: McapWriter
     index: int
     channels: dict[str, int] = dataclasses.field(default_factory=dict)
     sequences: dict[int, int] = dataclasses.field(default_factory=dict)
+    staged: list[Messages] = dataclasses.field(default_factory=list)  # the open chunk, written when it closes
+    staged_bytes: int = 0
     first_ns: int | None = None
     chunk_start_ns: int | None = None
     chunk_start_mono: float = 0.0
+    staged_max_ns: int = -1  # latest log time in the open chunk
+    due: bool = False  # the open chunk is to close before the next block
 
 
 class Recorder(RecordSink):
@@ -149,6 +159,9 @@ class Recorder(RecordSink):
             ``headingkit.vehicle`` in every file.
         settings: :class:`RecordingSettings`.
         handle_signals: turn SIGINT/SIGTERM into a clean finish (only when entered in the main thread).
+        topics: every topic the run may write (see :func:`~headingkit.recording.topics.session_topics`),
+            registered at the start of each file in this order (which is also the order of equal log times);
+            others are registered on their first message.
 
     Use::
 
@@ -167,8 +180,12 @@ class Recorder(RecordSink):
         config: Any = None,
         settings: RecordingSettings | None = None,
         handle_signals: bool = True,
+        topics: Sequence[str] = (),
     ) -> None:
         self.settings = settings if settings is not None else RecordingSettings()
+        for topic in topics:
+            get_topic(topic)  # an unknown name is refused now, not at the first file
+        self._topics = list(dict.fromkeys(topics))
         if not isinstance(vehicle, str) or not _VEHICLE_RE.match(vehicle):
             raise ConfigError(
                 f"vehicle name {vehicle!r} must be 1-64 characters of letters, digits, '.', '_' or '-' "
@@ -193,6 +210,7 @@ class Recorder(RecordSink):
         self._interval_s = self.settings.chunk_flush_interval_s
         self._max_bytes = self.settings.max_file_bytes
         self._max_ns = self.settings.max_duration_ns
+        self._chunk_bytes = self.settings.chunk_size_kb * 1024
         self._main_ident = threading.main_thread().ident
         self._main_busy = False
         self._closing = False
@@ -316,19 +334,18 @@ class Recorder(RecordSink):
             self._append_block(topic, times, data)
 
     def _append_block(self, topic: str, times: np.ndarray, rows: np.ndarray) -> None:
-        """Add a block of one binary topic (see :meth:`_writing`)."""
+        """Add a block of one binary topic to the open chunk (see :meth:`_writing`)."""
         with self._writing() as f:
-            f = self._before_write(f, int(times[0]))
+            f = self._before_write(f, int(times.min()))
             channel_id = f.channels.get(topic) or self._register(f, topic)
             first = f.sequences[channel_id] + 1
             f.sequences[channel_id] += times.size
-            try:
-                f.writer.add_block(channel_id, times, rows, first)
-            except OSError as err:
-                raise RecordingError(f"cannot write {f.path}: {err}") from err
+            sequences = np.arange(first, first + times.size, dtype=np.int64)
+            f.staged.append(Messages(channel_id, times, rows, sequences))
+            f.staged_bytes += rows.size
             self.messages_written += times.size
             self.bytes_written += rows.size
-            self._after_write(f, int(times.min()), int(times[-1]))
+            self._after_write(f, int(times.min()), int(times.max()))
 
     @contextlib.contextmanager
     def _writing(self) -> Iterator[_OpenFile]:
@@ -351,9 +368,15 @@ class Recorder(RecordSink):
             _raise_for_signal(signum)
 
     def _before_write(self, f: _OpenFile, t_first: int) -> _OpenFile:
-        """Data starting a flush interval after the open chunk's earliest message closes that chunk first, so that
-        blocks (and the samples of one instant) are not split across chunks. Returns the file to write to."""
-        if f.chunk_start_ns is not None and t_first - f.chunk_start_ns >= self._interval_ns:
+        """Close the open chunk before new data when the chunk is due (it spans the flush interval of data or wall
+        time, or its size) — but only where the new data does not go back in time, i.e. between blocks: a block's
+        topics are written one after the other over the same times, and a chunk closed between them would leave
+        the later topics older than what it holds. Data starting a flush interval after the chunk's start also
+        closes it. Returns the file to write to."""
+        if f.chunk_start_ns is None:
+            return f
+        due = f.due or t_first - f.chunk_start_ns >= self._interval_ns
+        if due and t_first >= f.staged_max_ns:
             self._flush_chunk(f, t_first)
             if self._file is None:  # pragma: no cover - _flush_chunk always leaves a file open
                 raise RecordingError("recorder lost its file")
@@ -361,47 +384,42 @@ class Recorder(RecordSink):
         return f
 
     def _after_write(self, f: _OpenFile, t_first: int, t_ns: int) -> None:
-        """Note the data time the open chunk started at (its first write's); flush the chunk once it spans the flush
-        interval from there (data or wall time).
+        """Note the data time the open chunk started at (its first write's) and its latest data time; mark the
+        chunk due once it spans the flush interval from there (data or wall time) or reaches its size. A chunk that
+        stays due for another interval (data that keeps going back in time) is closed anyway.
 
         Older data written later (a low-rate message stamped at the previous block's last sample, written after
         the new block's CAN frames) does not move that start: it would make every chunk span exactly one interval
         halfway through a block and split the block in two chunks."""
+        f.staged_max_ns = max(f.staged_max_ns, t_ns)
         if f.chunk_start_ns is None:
             if f.first_ns is None:
                 f.first_ns = t_first
             f.chunk_start_ns = t_first
             f.chunk_start_mono = time.monotonic()
             return
-        if t_ns - f.chunk_start_ns >= self._interval_ns or time.monotonic() - f.chunk_start_mono >= self._interval_s:
+        span = f.staged_max_ns - f.chunk_start_ns
+        wall = time.monotonic() - f.chunk_start_mono
+        if span >= 2 * self._interval_ns or wall >= 2 * self._interval_s or f.staged_bytes >= 2 * self._chunk_bytes:
             self._flush_chunk(f, t_ns)
+        elif span >= self._interval_ns or wall >= self._interval_s or f.staged_bytes >= self._chunk_bytes:
+            f.due = True
 
     def _append(self, encoded: Sequence[tuple[str, bytes]], t_ns: int) -> None:
-        """Add already-encoded messages of one log time (see :meth:`_writing`)."""
+        """Add already-encoded messages of one log time to the open chunk (see :meth:`_writing`)."""
         with self._writing() as f:
             f = self._before_write(f, t_ns)
             channels, sequences = f.channels, f.sequences
-            try:
-                if len(encoded) == 1:
-                    topic, data = encoded[0]
-                    channel_id = channels.get(topic) or self._register(f, topic)
-                    seq = sequences[channel_id] = sequences[channel_id] + 1
-                    f.writer.add_message(channel_id, t_ns, data, t_ns, seq)
-                    count, size = 1, len(data)
-                else:
-                    # resolve every channel first: an unknown topic raises before anything is written
-                    ids = [channels.get(topic) or self._register(f, topic) for topic, _ in encoded]
-                    batch = []
-                    size = 0
-                    for channel_id, (_, data) in zip(ids, encoded, strict=True):
-                        seq = sequences[channel_id] = sequences[channel_id] + 1
-                        batch.append((channel_id, seq, data))
-                        size += len(data)
-                    f.writer.add_batch(t_ns, batch)
-                    count = len(batch)
-            except OSError as err:
-                raise RecordingError(f"cannot write {f.path}: {err}") from err
-            self.messages_written += count
+            # resolve every channel first: an unknown topic raises before anything is staged
+            ids = [channels.get(topic) or self._register(f, topic) for topic, _ in encoded]
+            times = np.array([t_ns], dtype=np.int64)
+            size = 0
+            for channel_id, (_, data) in zip(ids, encoded, strict=True):
+                seq = sequences[channel_id] = sequences[channel_id] + 1
+                f.staged.append(Messages(channel_id, times, (data,), np.array([seq], dtype=np.int64)))
+                size += len(data)
+            f.staged_bytes += size
+            self.messages_written += len(encoded)
             self.bytes_written += size
             self._after_write(f, t_ns, t_ns)
 
@@ -435,15 +453,21 @@ class Recorder(RecordSink):
 
     # ------------------------------------------------------------------------------------------------ internals
     def _register(self, f: _OpenFile, topic: str) -> int:
+        """Write the topic's Schema and Channel records (outside chunks, before any message on it)."""
         spec = get_topic(topic)
-        if spec.binary:
-            schema_id = f.writer.register_schema(spec.mcap_schema_name, SchemaEncoding.ROS2, schema_bytes(topic))
-            channel_id = f.writer.register_channel(topic, MessageEncoding.CDR, schema_id)
-        else:
-            schema_id = f.writer.register_schema(spec.schema_name, SchemaEncoding.JSONSchema, schema_bytes(topic))
-            channel_id = f.writer.register_channel(topic, MessageEncoding.JSON, schema_id)
+        try:
+            if spec.binary:
+                schema_id = f.writer.add_schema(spec.mcap_schema_name, SchemaEncoding.ROS2, schema_bytes(topic))
+                channel_id = f.writer.add_channel(topic, MessageEncoding.CDR, schema_id)
+            else:
+                schema_id = f.writer.add_schema(spec.schema_name, SchemaEncoding.JSONSchema, schema_bytes(topic))
+                channel_id = f.writer.add_channel(topic, MessageEncoding.JSON, schema_id)
+        except OSError as err:
+            raise RecordingError(f"cannot write {f.path}: {err}") from err
         f.channels[topic] = channel_id
         f.sequences[channel_id] = 0
+        if topic not in self._topics:
+            self._topics.append(topic)  # rotated files list it from their start
         return channel_id
 
     def _new_path(self) -> tuple[Path, IO[bytes]]:
@@ -467,15 +491,16 @@ class Recorder(RecordSink):
         path, stream = self._new_path()
         previous = self._paths[-1].name if self._paths else ""
         try:
-            writer = FastWriter(
+            writer = McapWriter(
                 stream,
-                chunk_size=self.settings.chunk_size_kb * 1024,
-                compression=_COMPRESSION[self.settings.compression],
-                enable_data_crcs=True,
+                compression=self.settings.compression,
                 zstd_level=self.settings.zstd_level,
+                library=f"headingkit/{_version()}",
             )
-            writer.start(profile="", library=f"headingkit/{_version()}")
+            writer.start()
             f = _OpenFile(path=path, stream=stream, writer=writer, index=len(self._paths))
+            for topic in list(self._topics):
+                self._register(f, topic)
             writer.add_metadata(CONFIG_METADATA, self._config_metadata)
             writer.add_metadata(
                 RECORDING_METADATA,
@@ -490,7 +515,7 @@ class Recorder(RecordSink):
             if self._calibration is not None:
                 self._add_calibration(f)
             stream.flush()
-        except OSError as err:
+        except (OSError, RecordingError) as err:
             stream.close()
             raise RecordingError(f"cannot write {path}: {err}") from err
         self._file = f
@@ -505,12 +530,21 @@ class Recorder(RecordSink):
         except OSError as err:
             raise RecordingError(f"cannot write {f.path}: {err}") from err
 
-    def _flush_chunk(self, f: _OpenFile, t_ns: int | None) -> None:
+    def _write_staged(self, f: _OpenFile) -> None:
+        """Write the open chunk (merged into log-time order) and flush it to the OS."""
+        staged, f.staged, f.staged_bytes = f.staged, [], 0
         try:
-            f.writer.flush()
+            if staged:
+                f.writer.write_chunk(staged)
+            f.stream.flush()
         except OSError as err:
             raise RecordingError(f"cannot write {f.path}: {err}") from err
+
+    def _flush_chunk(self, f: _OpenFile, t_ns: int | None) -> None:
+        self._write_staged(f)
         f.chunk_start_ns = None
+        f.staged_max_ns = -1
+        f.due = False
         if self._syncer is not None:
             self._syncer.request(f.stream.fileno())
         too_big = self._max_bytes and f.stream.tell() >= self._max_bytes
@@ -522,6 +556,7 @@ class Recorder(RecordSink):
 
     def _finish_file(self, f: _OpenFile) -> None:
         try:
+            self._write_staged(f)
             f.writer.finish()
             f.stream.flush()
             if self._syncer is not None:

@@ -12,11 +12,11 @@ from dataclasses import dataclass
 from datetime import UTC, datetime
 from pathlib import Path
 
-from mcap.writer import CompressionType
+import numpy as np
 
 from headingkit.errors import RecordingError
-from headingkit.recording._fastchunk import FastWriter
 from headingkit.recording.mcapfile import SalvageReport, read_chunk
+from headingkit.recording.mcapwriter import McapWriter, Messages
 from headingkit.recording.reader import chunk_refs, salvage
 
 __all__ = ["REPAIR_METADATA", "RepairResult", "default_repair_path", "repair"]
@@ -79,15 +79,16 @@ def repair(
     written = 0
     try:
         with open(src, "rb") as fin, open(tmp, "wb") as fout:
-            writer = FastWriter(fout, compression=CompressionType.ZSTD, enable_data_crcs=True)
             library = contents.header.library if contents.header is not None else ""
             profile = contents.header.profile if contents.header is not None else ""
-            writer.start(profile=profile, library=f"headingkit logs repair (from {library or 'unknown'})")
+            writer = McapWriter(fout, compression="zstd", zstd_level=3, profile=profile,
+                                library=f"headingkit logs repair (from {library or 'unknown'})")  # fmt: skip
+            writer.start()
             schema_ids = {
-                old: writer.register_schema(s.name, s.encoding, s.data) for old, s in sorted(contents.schemas.items())
+                old: writer.add_schema(s.name, s.encoding, s.data) for old, s in sorted(contents.schemas.items())
             }
             channel_ids = {
-                old: writer.register_channel(c.topic, c.message_encoding, schema_ids.get(c.schema_id, 0), c.metadata)
+                old: writer.add_channel(c.topic, c.message_encoding, schema_ids.get(c.schema_id, 0), c.metadata)
                 for old, c in sorted(contents.channels.items())
             }
             for m in contents.metadata:
@@ -106,15 +107,10 @@ def repair(
             )
             for a in contents.attachments:
                 writer.add_attachment(a.create_time, a.log_time, a.name, a.media_type, a.data)
-            for log_time, cid, seq, pub, data in contents.loose_messages:
-                writer.add_message(channel_ids[cid], log_time, data, pub, seq)
-                written += 1
+            if contents.loose_messages:  # messages outside chunks (another writer's): one chunk of their own
+                written += writer.write_chunk(_by_channel(contents.loose_messages, channel_ids))
             for ref in chunk_refs(contents):
-                for log_time, cid, seq, pub, data in read_chunk(fin, ref, src):
-                    new_id = channel_ids.get(cid)
-                    if new_id is not None:
-                        writer.add_message(new_id, log_time, data, pub, seq)
-                        written += 1
+                written += writer.write_chunk(_by_channel(read_chunk(fin, ref, src), channel_ids))
             writer.finish()
             fout.flush()
             os.fsync(fout.fileno())
@@ -125,3 +121,22 @@ def repair(
         with contextlib.suppress(OSError):
             tmp.unlink(missing_ok=True)
     return RepairResult(source=src, output=dst, report=report, messages_written=written)
+
+
+def _by_channel(messages: list[tuple[int, int, int, int, bytes]], channel_ids: dict[int, int]) -> list[Messages]:
+    """A salvaged chunk's ``(log_time, channel, sequence, publish_time, data)`` messages as one piece per channel
+    (fixed-size payloads as rows), renumbered to the repaired file's channels; messages keep their times."""
+    grouped: dict[int, list[tuple[int, int, int, int, bytes]]] = {}
+    for m in messages:
+        if m[1] in channel_ids:
+            grouped.setdefault(channel_ids[m[1]], []).append(m)
+    pieces = []
+    for channel_id, group in grouped.items():
+        log_times = np.array([m[0] for m in group], dtype=np.int64)
+        sequences = np.array([m[2] for m in group], dtype=np.int64)
+        publish = np.array([m[3] for m in group], dtype=np.int64)
+        payloads: np.ndarray | list[bytes] = [bytes(m[4]) for m in group]
+        if len({len(p) for p in payloads}) == 1:
+            payloads = np.frombuffer(b"".join(payloads), dtype=np.uint8).reshape(len(group), -1)
+        pieces.append(Messages(channel_id, log_times, payloads, sequences, publish))
+    return pieces

@@ -42,6 +42,7 @@ __all__ = [
     "get_topic",
     "layout_for_schema",
     "schema_bytes",
+    "session_topics",
 ]
 
 JSON_SCHEMA_DIALECT = "https://json-schema.org/draft/2020-12/schema"
@@ -485,6 +486,25 @@ TOPICS: dict[str, Topic] = {
         _topic("/truth/gnss", "headingkit.TruthGnss", "simulator ground truth at each GNSS fix"),
     )
 }
+
+
+RAW_TOPICS: tuple[str, ...] = ("/can/rx", "/imu/raw")
+"""What the bus delivered: the frames and the samples decoded from them."""
+
+TRUTH_TOPICS: tuple[str, ...] = ("/truth/pose", "/truth/sensor")
+"""The simulator's ground truth (simulated runs only)."""
+
+DERIVED_TOPICS: tuple[str, ...] = (
+    "/mag/calibrated", "/heading", "/ekf/state", "/tf", "/calibration/residual", "/calibration/events", "/log",
+)  # fmt: skip
+"""What the pipeline writes (``/calibration/events`` and ``/log`` may stay empty, but are always listed)."""
+
+
+def session_topics(*, truth: bool = False, raw: bool = True) -> tuple[str, ...]:
+    """The topics of one run, in the order a recording registers them (raw data first; this is also the order of
+    messages with equal log times): ``truth`` adds the simulator's, ``raw=False`` leaves out ``/can/rx`` and
+    ``/imu/raw``."""
+    return (*(RAW_TOPICS if raw else ()), *(TRUTH_TOPICS if truth else ()), *DERIVED_TOPICS)
 
 
 def get_topic(name: str) -> Topic:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import itertools
+import json
 import re
 import threading
 import tomllib
@@ -170,20 +171,33 @@ def test_time_and_topic_filters(record_synthetic) -> None:
     assert [m.topic for m in read_messages(paths, "/imu/raw")] == ["/imu/raw"] * 400
 
 
-def test_out_of_order_writes_come_back_in_time_order(settings: RecordingSettings) -> None:
+def test_out_of_order_writes_are_written_in_time_order_and_keep_their_own_timestamp(
+    settings: RecordingSettings,
+) -> None:
+    """Within a chunk messages are sorted by log time (equal times in the order written); a message older than an
+    earlier chunk's is written at the latest log time so far — its ``timestamp`` field keeps its own time."""
     s = RecordingSettings(directory=settings.directory, fsync="never", chunk_flush_interval_s=0.01)
     times = [t * 3_000_000 for t in (50, 10, 40, 20, 30, 30, 5)]
     with Recorder(vehicle="van", settings=s) as rec:
         for k, t in enumerate(times):
             rec.write("/log", t, {"level": 2, "message": str(k)})
             if k % 3 == 0:
-                rec.flush()
+                rec.flush()  # chunks: [50], [10, 40, 20], [30, 30, 5]
         path = rec.path
-    got = list(read_messages(path))
-    assert [m.t_ns for m in got] == sorted(times)
-    # equal times keep the order they were written in
-    same = [int(m.data["message"]) for m in got if m.t_ns == 30 * 3_000_000]
-    assert same == [4, 5]
+    written = [(m.log_time, m.publish_time, int(json.loads(m.data)["message"])) for m in _raw_messages(path)]
+    log_times = [w[0] for w in written]
+    assert log_times == sorted(log_times), "log times never decrease in the order written"
+    assert [w[2] for w in written] == [0, 1, 3, 2, 6, 4, 5]  # sorted per chunk, equal times as written
+    ms = 3_000_000
+    assert log_times == [50 * ms] * 4 + [50 * ms] * 3  # later chunks hold only older messages: raised to 50
+    got = {int(m.data["message"]): m.data["timestamp"] for m in read_messages(path)}
+    assert {k: v["sec"] * 1_000_000_000 + v["nsec"] for k, v in got.items()} == dict(enumerate(times))
+    assert [w[1] for w in written] == [times[w[2]] for w in written]  # publish time: the message's own time
+
+
+def _raw_messages(path: Path) -> list:
+    with open(path, "rb") as f:
+        return [m for _, _, m in NonSeekingReader(f, validate_crcs=True).iter_messages()]
 
 
 def test_file_naming_and_no_overwrite(settings: RecordingSettings) -> None:
@@ -262,74 +276,6 @@ def test_bad_use_raises_clear_errors(settings: RecordingSettings) -> None:
     with pytest.raises(RecordingError, match="not open"):
         rec.write("/heading", 4, {})
     assert len(list(read_messages(rec.paths))) == 1
-
-
-def test_fast_writer_writes_the_same_bytes_as_mcap() -> None:
-    import io
-
-    from mcap.writer import Writer
-
-    from headingkit.recording._fastchunk import FastWriter
-
-    outputs = []
-    for cls in (Writer, FastWriter):
-        buf = io.BytesIO()
-        w = cls(buf, chunk_size=2000, enable_data_crcs=True)
-        if cls is FastWriter:
-            assert w._fast is not None, "mcap internals changed: FastWriter fell back to the stock add_message"
-            assert w._own_chunks, "mcap internals changed: FastWriter fell back to the stock chunk writer"
-        w.start(library="x")
-        sid = w.register_schema("s", "jsonschema", b"{}")
-        cids = [w.register_channel(f"/t{k}", "json", sid) for k in range(3)]
-        for k in range(500):
-            # out-of-order times, varying sizes, zero time first, explicit flushes and size-triggered chunks
-            w.add_message(cids[k % 3], (k * 7919) % 1000, b"m" * (k % 40), k, k)
-            if k % 97 == 0:
-                w.flush()
-        w.finish()
-        outputs.append(buf.getvalue())
-    assert outputs[0] == outputs[1]
-
-
-def test_fast_writer_at_another_zstd_level_writes_the_same_records() -> None:
-    """zstd level 1 changes only the compressed bytes: every chunk decompresses to what mcap's Writer put in it,
-    and the stock reader (CRCs checked) reads the same messages."""
-    import io
-
-    import zstandard
-    from mcap.records import Chunk
-    from mcap.stream_reader import StreamReader
-    from mcap.writer import Writer
-
-    from headingkit.recording._fastchunk import FastWriter
-
-    rng = np.random.default_rng(3)
-    payloads = [rng.normal(size=int(rng.integers(1, 60))).tobytes() for _ in range(600)]
-    outputs = []
-    for make in (lambda b: Writer(b, chunk_size=4000), lambda b: FastWriter(b, chunk_size=4000, zstd_level=1)):
-        buf = io.BytesIO()
-        w = make(buf)
-        w.start(library="x")
-        sid = w.register_schema("s", "jsonschema", b"{}")
-        cids = [w.register_channel(f"/t{k}", "json", sid) for k in range(3)]
-        for k, data in enumerate(payloads):
-            w.add_message(cids[k % 3], k, data, k, k)
-        w.finish()
-        outputs.append(buf.getvalue())
-    assert outputs[0] != outputs[1]  # really compressed differently
-
-    def chunks(data: bytes) -> list[bytes]:
-        records = StreamReader(io.BytesIO(data), emit_chunks=True).records
-        return [zstandard.ZstdDecompressor().decompress(r.data, max_output_size=r.uncompressed_size)
-                for r in records if isinstance(r, Chunk)]  # fmt: skip
-
-    assert chunks(outputs[0]) == chunks(outputs[1]) and len(chunks(outputs[0])) > 5
-
-    def messages(data: bytes) -> list[tuple[int, int, bytes]]:
-        reader = make_reader(io.BytesIO(data), validate_crcs=True)
-        return [(c.id, m.log_time, m.data) for _, c, m in reader.iter_messages(log_time_order=False)]
-
-    assert messages(outputs[0]) == messages(outputs[1])
 
 
 def test_write_many_equals_write(settings: RecordingSettings, tmp_path: Path) -> None:
@@ -413,32 +359,6 @@ def test_calibration_object_is_attached_in_its_own_file_format(settings: Recordi
     params = calibration_parameters(cal)
     assert params["soft_iron"] == [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0]
     assert params["field_strength"] == 48.0
-
-
-def test_fast_writer_batch_equals_single_messages() -> None:
-    import io
-
-    from headingkit.recording._fastchunk import FastWriter
-
-    outputs = []
-    for batched in (False, True):
-        buf = io.BytesIO()
-        w = FastWriter(buf, chunk_size=1 << 20, enable_data_crcs=True)
-        w.start(library="x")
-        sid = w.register_schema("s", "jsonschema", b"{}")
-        cids = [w.register_channel(f"/t{k}", "json", sid) for k in range(4)]
-        for t in range(200):
-            items = [(cids[k], t + 1, b"x" * (t % 7 + k)) for k in range(4)]
-            if batched:
-                w.add_batch(1000 - t if t % 5 == 0 else t, items)
-            else:
-                for cid, seq, data in items:
-                    w.add_message(cid, 1000 - t if t % 5 == 0 else t, data, 1000 - t if t % 5 == 0 else t, seq)
-            if t % 50 == 49:
-                w.flush()
-        w.finish()
-        outputs.append(buf.getvalue())
-    assert outputs[0] == outputs[1]
 
 
 def test_write_many_with_an_unknown_topic_writes_nothing(settings: RecordingSettings) -> None:
