@@ -31,6 +31,7 @@ from headingkit.ranges import check_range
 from headingkit.recal.events import RecalState
 from headingkit.recording import Recorder
 from headingkit.recording.sink import RecordSink
+from headingkit.recording.topics import session_topics
 from headingkit.simulation import SimulatedDrive
 from headingkit.sources import LiveBus, Mode, open_mode, with_can_overrides
 from headingkit.vehicle import load_vehicle_calibration
@@ -237,6 +238,8 @@ def _block(
         return
     if truth is not None and recorder is not None:
         truth.write(recorder, out.t)
+    if recorder is not None:
+        recorder.end_block()  # the chunk may close here, with every topic of the block in it
     if publisher is not None:
         h = out.heading
         i = len(out.t) - 1
@@ -311,11 +314,13 @@ def check_can_log_path(path: Path) -> None:
         raise InputError(f"--can-log {path}: directory {path.parent} does not exist")
 
 
-def open_recorder(config: VehicleConfig, log_dir: Path | None) -> Recorder:
-    """An open :class:`Recorder` for the vehicle under ``log_dir`` (default: its ``[recording].directory``)."""
+def open_recorder(config: VehicleConfig, log_dir: Path | None, *, truth: bool = False) -> Recorder:
+    """An open :class:`Recorder` for the vehicle under ``log_dir`` (default: its ``[recording].directory``), every
+    topic of the run registered from the start (``truth``: a simulation's ground truth too)."""
     directory = log_dir if log_dir is not None else Path(config.recording.directory)
     try:
-        rec = Recorder(directory, vehicle=config.name, config=config.to_dict(), settings=config.recording)
+        rec = Recorder(directory, vehicle=config.name, config=config.to_dict(), settings=config.recording,
+                       topics=session_topics(truth=truth))  # fmt: skip
         rec.open()
     except OSError as err:
         raise ConfigError(f"cannot record to {directory}: {err}") from err
@@ -341,7 +346,7 @@ def run_plan(plan: SessionPlan, *, display: Display | None = None) -> SessionOut
     keep_frames = plan.record or plan.can_log is not None
     opened = open_mode(plan.mode, config, realtime=plan.realtime, keep_frames=keep_frames)
     with opened.source as source:
-        recorder = open_recorder(config, plan.log_dir) if plan.record else None
+        recorder = open_recorder(config, plan.log_dir, truth=opened.drive is not None) if plan.record else None
         can_logger = can.Logger(plan.can_log) if plan.can_log is not None else None
         try:
             pipeline = Pipeline(config, calibration, recorder=recorder, recalibration=plan.recalibrate, persist=persist)

@@ -6,11 +6,12 @@ A replay is two halves that exchange only arrays:
 * the *file* half (:class:`ReplayFiles`) decompresses and indexes the input, copies its raw topics byte for byte,
   and encodes, compresses and writes what the pipeline recorded.
 
-:func:`open_file_side` runs the file half in the caller's process or in a worker process (a ``python -c`` child that
-imports only the recording code, ≈ 0.2 s to start, fed through its standard input and output), so that on a machine
-with two cores both halves work at once. The pipeline records into a :class:`RecorderCalls`, whose calls are
-applied to the real recorder by the file half, block by block, in the same order either way: the output file holds
-the same messages in the same chunks whichever way it ran (only the start time in its metadata differs).
+:func:`open_file_side` runs the file half in the caller's process or in a worker process (``multiprocessing`` with
+the spawn start method; the two exchange the typed messages below through queues), so that on a machine with two
+cores both halves work at once. The pipeline records into a :class:`RecorderCalls`, whose typed calls
+(:class:`BlockCall`, :class:`MessageCall`, :class:`LogCall`, :class:`CalibrationCall`) are applied to the real
+recorder by the file half, block by block, in the same order either way: the output file holds the same messages in
+the same chunks whichever way it ran (only the start time in its metadata differs).
 
 Memory: the file half reads one window ahead of the pipeline, so at most two windows of the input are held.
 """
@@ -19,20 +20,17 @@ from __future__ import annotations
 
 import contextlib
 import math
+import multiprocessing
 import os
 import pickle
 import queue
 import signal
-import struct
-import subprocess
-import sys
-import threading
 import time
 import traceback
 from collections.abc import Iterator, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import IO, TYPE_CHECKING, Any, Protocol
+from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -40,6 +38,7 @@ from numpy.typing import ArrayLike
 from headingkit.errors import HeadingkitError, RecordingError, SourceError
 from headingkit.recording import Recorder, RecordingSettings, Table, open_recording, read_tables
 from headingkit.recording.sink import RecordSink
+from headingkit.recording.topics import DERIVED_TOPICS
 
 if TYPE_CHECKING:
     from headingkit.recal.residual import CalibrationLike
@@ -47,9 +46,13 @@ if TYPE_CHECKING:
 __all__ = [
     "COPIED_TOPICS",
     "READ_WINDOW_NS",
+    "BlockCall",
+    "CalibrationCall",
     "Calls",
     "FileSide",
     "FilesResult",
+    "LogCall",
+    "MessageCall",
     "RecorderCalls",
     "ReplayFiles",
     "StageTimer",
@@ -73,8 +76,59 @@ CHUNK_SIZE_KB = 16384
 """Chunk size limit of the output, KiB: above a block of every topic (≈ 1.2 kB per 200 Hz sample: 2.3 MB for 10 s)."""
 
 
-Calls = list[tuple[str, tuple[Any, ...], dict[str, Any]]]
-"""Recorder calls of one block, in order: ``(method name, positional args, keyword args)``."""
+@dataclass(frozen=True, slots=True)
+class BlockCall:
+    """``Recorder.write_block(topic, t_ns, columns)``: a block of a binary topic."""
+
+    topic: str
+    t_ns: ArrayLike
+    columns: Mapping[str, ArrayLike]
+
+
+@dataclass(frozen=True, slots=True)
+class MessageCall:
+    """``Recorder.write(topic, t_ns, message)``: one message (a JSON topic's)."""
+
+    topic: str
+    t_ns: int
+    message: Mapping[str, Any]
+
+
+@dataclass(frozen=True, slots=True)
+class LogCall:
+    """``Recorder.log(level, text, t_ns, name=name)``: a ``/log`` message."""
+
+    level: int | str
+    text: str
+    t_ns: int
+    name: str = "headingkit"
+
+
+@dataclass(frozen=True, slots=True)
+class CalibrationCall:
+    """``Recorder.attach_calibration(calibration, t_ns)``: the calibration active from ``t_ns`` on."""
+
+    calibration: Any
+    t_ns: int
+
+
+RecordCall = BlockCall | MessageCall | LogCall | CalibrationCall
+Calls = list[RecordCall]
+"""Recorder calls of one block, in order."""
+
+
+def apply_call(recorder: Recorder, call: RecordCall) -> None:
+    """Make ``call`` on ``recorder``."""
+    if isinstance(call, BlockCall):
+        recorder.write_block(call.topic, call.t_ns, call.columns)
+    elif isinstance(call, MessageCall):
+        recorder.write(call.topic, call.t_ns, call.message)
+    elif isinstance(call, LogCall):
+        recorder.log(call.level, call.text, call.t_ns, name=call.name)
+    elif isinstance(call, CalibrationCall):
+        recorder.attach_calibration(call.calibration, call.t_ns)
+    else:
+        raise RecordingError(f"replay: {type(call).__name__} is not a recorder call")
 
 
 @dataclass(slots=True)
@@ -127,24 +181,24 @@ class RecorderCalls(RecordSink):
 
     def write_block(self, topic: str, t_ns: ArrayLike, columns: Mapping[str, ArrayLike]) -> None:
         if topic not in self.skip_topics:
-            self._calls.append(("write_block", (topic, t_ns, columns), {}))
+            self._calls.append(BlockCall(topic, t_ns, columns))
 
     def write(self, topic: str, t_ns: int, message: Mapping[str, Any]) -> None:
-        self._calls.append(("write", (topic, t_ns, message), {}))
+        self._calls.append(MessageCall(topic, t_ns, message))
 
-    def log(self, level: int | str, text: str, t_ns: int, **kwargs: Any) -> None:
-        self._calls.append(("log", (level, text, t_ns), kwargs))
+    def log(self, level: int | str, text: str, t_ns: int, *, name: str = "headingkit") -> None:
+        self._calls.append(LogCall(level, text, t_ns, name))
 
     def attach_calibration(self, calibration: CalibrationLike, t_ns: int) -> None:
-        self._calls.append(("attach_calibration", (calibration, t_ns), {}))
+        self._calls.append(CalibrationCall(calibration, t_ns))
+
+    def end_block(self) -> None:
+        """Nothing to do: the file half closes one chunk per block of its own."""
 
     def take(self) -> Calls:
         """The calls so far (and forget them)."""
         calls, self._calls = self._calls, []
         return calls
-
-
-_APPLICABLE = frozenset(("write_block", "write", "log", "attach_calibration"))
 
 
 @dataclass(slots=True)
@@ -204,9 +258,8 @@ class ReplayFiles:
             chunk_size_kb=CHUNK_SIZE_KB,
             fsync="close",
         )
-        self._recorder = Recorder(
-            out_dir, vehicle=vehicle, config=config, settings=settings, handle_signals=handle_signals
-        )
+        self._recorder = Recorder(out_dir, vehicle=vehicle, config=config, settings=settings,
+                                  handle_signals=handle_signals, topics=_output_topics(files))  # fmt: skip
         self._recorder.open()
 
     def read(self, bounds: tuple[int, int]) -> _Window:
@@ -252,11 +305,8 @@ class ReplayFiles:
         """Apply the pipeline's recording ``calls`` of one block, copy the raw messages up to ``end_ns`` and close
         the chunk (one chunk per block)."""
         t0 = time.perf_counter()
-        rec = self._recorder
-        for name, args, kwargs in calls:
-            if name not in _APPLICABLE:
-                raise RecordingError(f"replay: {name!r} is not a recorder call")
-            getattr(rec, name)(*args, **kwargs)
+        for call in calls:
+            apply_call(self._recorder, call)
         t0 = self._timer.add("write", t0)
         # The raw topics of the same time span go into the same chunk.
         for k, table in enumerate(window.copied):
@@ -290,6 +340,18 @@ class ReplayFiles:
         """Stop writing (the caller discards the output)."""
         with contextlib.suppress(Exception):
             self._recorder.close(_raise_pending=False)
+
+
+def _output_topics(files: list[Path]) -> list[str]:
+    """The replay's topics: the raw ones the inputs have (copied), then everything the pipeline writes."""
+    present: set[str] = set()
+    for p in files:
+        try:
+            present.update(c.topic for c in open_recording(p).channels.values())
+        except RecordingError as err:
+            raise SourceError(f"cannot read {p}: {err}") from err
+    copied = [t for t in ("/can/rx", "/imu/raw", "/truth/pose", "/truth/sensor") if t in present]
+    return [*copied, *DERIVED_TOPICS]
 
 
 def _windows(files: list[Path], width_ns: int) -> list[tuple[int, int]]:
@@ -357,13 +419,16 @@ class _InProcess:
             self._window = self._files.read(bounds)
             yield self._window.samples
 
+    def _current(self) -> _Window:
+        if self._window is None:
+            raise RecordingError("replay: a block was written outside a window")
+        return self._window
+
     def write(self, calls: Calls, end_ns: int) -> None:
-        assert self._window is not None
-        self._files.apply(self._window, calls, end_ns)
+        self._files.apply(self._current(), calls, end_ns)
 
     def end_window(self) -> None:
-        assert self._window is not None
-        self._files.finish(self._window)
+        self._files.finish(self._current())
         self._window = None
 
     def close(self) -> FilesResult:
@@ -373,208 +438,175 @@ class _InProcess:
         self._files.abort()
 
 
-class _Channel:
-    """Pickled messages over a pair of pipes (8-byte length, then the pickle).
+# Messages between the two processes. To the worker:
+@dataclass(frozen=True, slots=True)
+class WriteBlock:
+    """Apply one block's recording calls (``end_ns``: the log time of its last sample)."""
 
-    Sending goes through a thread, so a side never blocks on a full pipe while the other side is itself sending
-    (each reads only between its own steps). Receiving blocks; the other side's end (exit, crash, kill) shows as
-    :class:`EOFError`.
-    """
-
-    def __init__(self, reader: IO[bytes], writer: IO[bytes]) -> None:
-        self._reader = reader
-        self._writer = writer
-        self._outbox: queue.SimpleQueue[bytes | None] = queue.SimpleQueue()
-        self._pump = threading.Thread(target=self._send_all, name="headingkit-replay-pipe", daemon=True)
-        self._pump.start()
-
-    def send(self, message: Any) -> None:
-        # Pickled now, not later in the thread: the caller may reuse its arrays afterwards.
-        self._outbox.put(pickle.dumps(message, protocol=pickle.HIGHEST_PROTOCOL))
-
-    def _send_all(self) -> None:
-        try:
-            while (data := self._outbox.get()) is not None:
-                self._writer.write(_LENGTH.pack(len(data)))
-                self._writer.write(data)
-                self._writer.flush()
-        except (OSError, ValueError):  # the other side has gone: its receiver reports that
-            pass
-
-    def recv(self) -> Any:
-        head = self._reader.read(_LENGTH.size)
-        if len(head) < _LENGTH.size:
-            raise EOFError
-        (size,) = _LENGTH.unpack(head)
-        data = self._reader.read(size)
-        if len(data) < size:
-            raise EOFError
-        return pickle.loads(data)
-
-    def stop(self) -> None:
-        """Let the sending thread end after what is queued (without waiting for it)."""
-        self._outbox.put(None)
-
-    def close(self) -> None:
-        """Send what is queued, then close the sending pipe."""
-        self._outbox.put(None)
-        self._pump.join()
-        with contextlib.suppress(OSError, ValueError):
-            self._writer.close()
+    calls: Calls
+    end_ns: int
 
 
-_LENGTH = struct.Struct("<Q")
-_WORKER_COMMAND = "from headingkit.offline.replay_files import worker_main; worker_main()"
+@dataclass(frozen=True, slots=True)
+class EndWindow:
+    """The current window's blocks are all written."""
+
+
+@dataclass(frozen=True, slots=True)
+class Close:
+    """Finish the output file."""
+
+
+# From the worker:
+@dataclass(frozen=True, slots=True)
+class Window:
+    """The next window's samples."""
+
+    samples: WindowSamples
+
+
+@dataclass(frozen=True, slots=True)
+class NoMoreWindows:
+    """Every window has been sent."""
+
+
+@dataclass(frozen=True, slots=True)
+class Done:
+    """The output file is finished."""
+
+    result: FilesResult
+
+
+@dataclass(frozen=True, slots=True)
+class Failed:
+    """The worker stopped on an error: a headingkit error to raise again in the parent, else its traceback."""
+
+    error: HeadingkitError | None
+    text: str
+
+
+_POLL_S = 0.5
+"""How often the parent looks whether a silent worker is still alive, s."""
 
 
 class _InWorker:
-    """The file half in a worker process (``python -c`` importing only the recording code), talking through its
-    standard input and output."""
+    """The file half in a worker process (``multiprocessing``, spawn start method), messages through two queues."""
 
     def __init__(self, spec: _Spec) -> None:
-        self._process = subprocess.Popen(
-            [sys.executable, "-c", _WORKER_COMMAND], stdin=subprocess.PIPE, stdout=subprocess.PIPE, env=_worker_env()
+        context = multiprocessing.get_context("spawn")
+        self._requests: Any = context.Queue()
+        self._replies: Any = context.Queue()
+        self._process = context.Process(
+            target=worker_main, args=(spec, self._requests, self._replies), name="headingkit-replay-files", daemon=True
         )
-        assert self._process.stdin is not None and self._process.stdout is not None
-        self._channel = _Channel(self._process.stdout, self._process.stdin)
-        self._channel.send(spec)
+        self._process.start()
 
-    def _reply(self) -> tuple[str, Any]:
-        try:
-            kind, value = self._channel.recv()
-        except EOFError:
+    def _reply(self) -> Window | NoMoreWindows | Done:
+        while True:
             try:
-                code = self._process.wait(timeout=10.0)
-            except subprocess.TimeoutExpired:
-                self._process.kill()
-                code = self._process.wait()
-            raise RecordingError(f"the replay's file process ended unexpectedly (exit code {code})") from None
-        if kind == "error":
-            raise value
-        if kind == "crash":
-            raise RuntimeError(f"the replay's file process failed:\n{value}")
-        return kind, value
+                reply = self._replies.get(timeout=_POLL_S)
+                break
+            except queue.Empty:
+                if not self._process.is_alive():
+                    code = self._process.exitcode
+                    raise RecordingError(f"the replay's file process ended unexpectedly (exit code {code})") from None
+        if isinstance(reply, Failed):
+            if reply.error is not None:
+                raise reply.error
+            raise RuntimeError(f"the replay's file process failed:\n{reply.text}")
+        return reply  # type: ignore[no-any-return]
 
     def windows(self) -> Iterator[WindowSamples]:
         while True:
-            kind, value = self._reply()
-            if kind == "end":
+            reply = self._reply()
+            if isinstance(reply, NoMoreWindows):
                 return
-            yield value
+            if not isinstance(reply, Window):
+                raise RecordingError(f"the replay's file process sent {type(reply).__name__} instead of a window")
+            yield reply.samples
 
     def write(self, calls: Calls, end_ns: int) -> None:
-        self._channel.send(("write", calls, end_ns))
+        self._requests.put(WriteBlock(calls, end_ns))
 
     def end_window(self) -> None:
-        self._channel.send(("end_window", None, 0))
+        self._requests.put(EndWindow())
 
     def close(self) -> FilesResult:
-        self._channel.send(("close", None, 0))
-        kind, value = self._reply()
-        if kind != "done":
-            raise RecordingError(f"the replay's file process answered {kind!r} to close")
-        self._channel.close()
-        self._process.wait(timeout=30.0)
-        self._close_pipes()
-        return value
+        self._requests.put(Close())
+        reply = self._reply()
+        if not isinstance(reply, Done):
+            raise RecordingError(f"the replay's file process answered {type(reply).__name__} to close")
+        self._process.join(timeout=30.0)
+        self._release()
+        return reply.result
 
     def abort(self) -> None:
-        self._channel.stop()
-        if self._process.poll() is None:
+        if self._process.is_alive():
             self._process.kill()
-        self._process.wait(timeout=30.0)
-        self._close_pipes()
+        self._process.join(timeout=30.0)
+        self._release()
 
-    def _close_pipes(self) -> None:
-        for pipe in (self._process.stdin, self._process.stdout):
-            with contextlib.suppress(OSError, ValueError):
-                if pipe is not None:
-                    pipe.close()
-
-
-def _worker_env() -> dict[str, str]:
-    """The environment for the worker, so that it imports the same headingkit as this process: a source checkout
-    (run from there, or added to ``sys.path``) goes first on its ``PYTHONPATH``; an installed copy (under
-    site-packages) is found by the same interpreter anyway, and is not put before the standard library."""
-    env = dict(os.environ)
-    root = Path(__file__).resolve().parents[2]
-    if not {"site-packages", "dist-packages"} & set(root.parts):
-        env["PYTHONPATH"] = os.pathsep.join(p for p in (str(root), env.get("PYTHONPATH", "")) if p)
-    return env
+    def _release(self) -> None:
+        for q in (self._requests, self._replies):
+            q.cancel_join_thread()  # what is still queued for a process that has gone is dropped, not waited for
+            q.close()
 
 
-def worker_main() -> None:
-    """Entry point of the worker process: the spec, then requests on standard input; replies on standard output.
-
-    Standard output is kept for the replies only (anything printed goes to standard error instead).
-    """
+def worker_main(spec: _Spec, requests: Any, replies: Any) -> None:
+    """The worker process: read a window ahead, write the previous one as its requests arrive."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the parent's to handle: it stops this process
-    replies_out = os.fdopen(os.dup(1), "wb")
-    os.dup2(2, 1)
-    channel = _Channel(os.fdopen(os.dup(0), "rb"), replies_out)
-    try:
-        _serve(channel.recv(), channel)
-    except EOFError:  # the parent has gone
-        pass
-    finally:
-        channel.close()
-
-
-def _serve(spec: _Spec, channel: _Channel) -> None:
-    """Read a window ahead, then write the previous one as its requests arrive."""
     files: ReplayFiles | None = None
     try:
-        files = ReplayFiles(
-            spec.files,
-            spec.out_dir,
-            vehicle=spec.vehicle,
-            config=spec.config,
-            handle_signals=False,
-            window_ns=spec.window_ns,
-        )
+        files = ReplayFiles(spec.files, spec.out_dir, vehicle=spec.vehicle, config=spec.config,
+                            handle_signals=False, window_ns=spec.window_ns)  # fmt: skip
         previous: _Window | None = None
         for bounds in files.windows:
             window = files.read(bounds)
-            channel.send(("window", window.samples))
+            replies.put(Window(window.samples))
             if previous is not None:
-                _write_window(files, previous, channel)
+                _write_window(files, previous, requests)
             previous = window
-        channel.send(("end", None))
+        replies.put(NoMoreWindows())
         if previous is not None:
-            _write_window(files, previous, channel)
-        kind, _, _ = channel.recv()
-        if kind != "close":
-            raise RecordingError(f"replay: expected close, got {kind!r}")
+            _write_window(files, previous, requests)
+        request = requests.get()
+        if not isinstance(request, Close):
+            raise RecordingError(f"replay: expected Close, got {type(request).__name__}")
         done = files.close()
         done.cpu_s = time.process_time()
-        channel.send(("done", done))
-    except Exception as err:  # reported to the parent, which raises it (unless the parent has gone)
+        replies.put(Done(done))
+    except Exception as err:  # reported to the parent, which raises it
         if files is not None:
             files.abort()
-        if isinstance(err, EOFError):
-            raise
-        channel.send(_portable(err) if isinstance(err, HeadingkitError) else ("crash", traceback.format_exc()))
+        replies.put(_failure(err))
+    finally:
+        replies.close()
+        replies.join_thread()  # the last reply is sent before the process ends
 
 
-def _write_window(files: ReplayFiles, window: _Window, channel: _Channel) -> None:
+def _write_window(files: ReplayFiles, window: _Window, requests: Any) -> None:
     while True:
-        kind, calls, end_ns = channel.recv()
-        if kind == "write":
-            files.apply(window, calls, end_ns)
-        elif kind == "end_window":
+        request = requests.get()
+        if isinstance(request, WriteBlock):
+            files.apply(window, request.calls, request.end_ns)
+        elif isinstance(request, EndWindow):
             files.finish(window)
             return
         else:
-            raise RecordingError(f"replay: unexpected request {kind!r} while writing a window")
+            raise RecordingError(f"replay: unexpected {type(request).__name__} while writing a window")
 
 
-def _portable(err: BaseException) -> tuple[str, Any]:
-    """The error as a reply the parent can unpickle (its text when the exception itself does not pickle)."""
-    try:
-        pickle.loads(pickle.dumps(err))
-    except Exception:
-        return ("crash", "".join(traceback.format_exception(err)))
-    return ("error", err)
+def _failure(err: BaseException) -> Failed:
+    """The error as a reply the parent can unpickle (its traceback text when the exception itself does not
+    pickle, or is not a headingkit error)."""
+    text = "".join(traceback.format_exception(err))
+    if isinstance(err, HeadingkitError):
+        try:
+            pickle.loads(pickle.dumps(err))
+        except Exception:
+            return Failed(None, text)
+        return Failed(err, text)
+    return Failed(None, text)
 
 
 def usable_cores() -> int:

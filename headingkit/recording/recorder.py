@@ -385,8 +385,9 @@ class Recorder(RecordSink):
 
     def _after_write(self, f: _OpenFile, t_first: int, t_ns: int) -> None:
         """Note the data time the open chunk started at (its first write's) and its latest data time; mark the
-        chunk due once it spans the flush interval from there (data or wall time) or reaches its size. A chunk that
-        stays due for another interval (data that keeps going back in time) is closed anyway.
+        chunk due once it spans the flush interval from there (data or wall time) or reaches its size. It closes
+        at the next block boundary (:meth:`end_block`, or new data that does not go back in time), never in the
+        middle of a block — only a chunk twice its size limit is closed at once.
 
         Older data written later (a low-rate message stamped at the previous block's last sample, written after
         the new block's CAN frames) does not move that start: it would make every chunk span exactly one interval
@@ -398,11 +399,13 @@ class Recorder(RecordSink):
             f.chunk_start_ns = t_first
             f.chunk_start_mono = time.monotonic()
             return
-        span = f.staged_max_ns - f.chunk_start_ns
-        wall = time.monotonic() - f.chunk_start_mono
-        if span >= 2 * self._interval_ns or wall >= 2 * self._interval_s or f.staged_bytes >= 2 * self._chunk_bytes:
+        if f.staged_bytes >= 2 * self._chunk_bytes:  # the hard bound on memory, whatever the data does
             self._flush_chunk(f, t_ns)
-        elif span >= self._interval_ns or wall >= self._interval_s or f.staged_bytes >= self._chunk_bytes:
+        elif (
+            f.staged_max_ns - f.chunk_start_ns >= self._interval_ns
+            or time.monotonic() - f.chunk_start_mono >= self._interval_s
+            or f.staged_bytes >= self._chunk_bytes
+        ):
             f.due = True
 
     def _append(self, encoded: Sequence[tuple[str, bytes]], t_ns: int) -> None:
@@ -444,6 +447,13 @@ class Recorder(RecordSink):
             if self._file is not None:
                 self._add_calibration(self._file)
         return True
+
+    def end_block(self) -> None:
+        """Every topic of a block of data has been written: close the open chunk here if it is due (it spans the
+        flush interval). A live session calls this after each block, so that chunks end where blocks end."""
+        with self._writing() as f:
+            if f.due:
+                self._flush_chunk(f, f.staged_max_ns)
 
     def flush(self) -> None:
         """Close and flush the open chunk now (e.g. before a risky operation or when data pauses)."""

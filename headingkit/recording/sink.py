@@ -7,7 +7,7 @@ business. Implementations:
 * :class:`headingkit.recording.Recorder` — MCAP files (rotation, crash safety, attachments);
 * :class:`headingkit.offline.replay_files.RecorderCalls` — a replay's pipeline half, which queues the calls for the
   file half running beside it;
-* a live stream (e.g. a Foxglove WebSocket server) implements the same four methods.
+* a live stream (e.g. a Foxglove WebSocket server) implements the same five methods.
 
 Topics and their fields are those of :mod:`headingkit.recording.topics`; times are MCAP log times, int ns.
 """
@@ -44,4 +44,9 @@ class RecordSink(Protocol):
 
     def attach_calibration(self, calibration: CalibrationLike, t_ns: int) -> object:
         """The calibration live from ``t_ns`` on (attached to the recording; the result, if any, is not used)."""
+        ...
+
+    def end_block(self) -> None:
+        """Every topic of one block of samples has been handed over (a recorder may close its chunk here, so that a
+        chunk never ends between the topics of one block and the file stays in log-time order)."""
         ...

@@ -24,10 +24,19 @@ def _messages(path: Path) -> list[tuple[str, int, bytes]]:
 
 
 def _child_processes() -> list[int]:
-    """This process's child processes (Linux /proc; empty elsewhere)."""
+    """This process's child processes (Linux /proc; empty elsewhere), but multiprocessing's resource tracker, a
+    helper that lives as long as this process once any multiprocessing queue was made."""
     pid = os.getpid()
     path = Path(f"/proc/{pid}/task/{pid}/children")
-    return [int(p) for p in path.read_text().split()] if path.exists() else []
+    children = [int(p) for p in path.read_text().split()] if path.exists() else []
+
+    def command(child: int) -> bytes:
+        try:
+            return Path(f"/proc/{child}/cmdline").read_bytes()
+        except OSError:
+            return b""
+
+    return [c for c in children if b"resource_tracker" not in command(c)]
 
 
 def _chunk_count(path: Path) -> int:
@@ -94,7 +103,7 @@ def test_a_worker_that_dies_is_an_error_not_a_hang(tmp_path, good_drive) -> None
         for _ in windows:  # the windows it had already sent, then the end of the pipe
             pass
     side.abort()
-    assert side._process.poll() is not None
+    assert side._process.exitcode is not None
 
 
 def test_auto_mode_uses_a_worker_when_two_cores_are_usable(tmp_path, good_drive) -> None:

@@ -395,3 +395,24 @@ def test_live_blocks_make_one_chunk_per_flush_interval(tmp_path: Path) -> None:
     assert len(chunks) == 10  # one per second of data
     starts = sorted(c.start_ns for c in chunks)
     assert all(b - a >= 995_000_000 for a, b in itertools.pairwise(starts))
+
+
+def test_a_slow_block_is_not_split_across_chunks(settings: RecordingSettings) -> None:
+    """A block whose processing takes longer than the flush interval (a refit) closes its chunk at its end, not
+    between its topics: no message is raised to a later log time."""
+    import time
+
+    s = RecordingSettings(directory=settings.directory, fsync="never", chunk_flush_interval_s=0.01)
+    with Recorder(vehicle="van", settings=s) as rec:
+        for k in range(3):
+            t_ns = np.arange(k * 100, (k + 1) * 100, dtype=np.int64) * 5_000_000
+            rec.write_block("/can/rx", t_ns, {"id": np.full(100, 0x123), "dlc": np.full(100, 8)})
+            time.sleep(0.03)  # processing, longer than the flush interval
+            rec.write("/calibration/residual", int(t_ns[50]), {"state": "ok"})
+            rec.write_block("/imu/raw", t_ns, {"acc": np.zeros((100, 3))})
+            rec.end_block()
+        path = rec.path
+    written = _raw_messages(path)
+    assert len(written) == 3 * 201
+    assert all(m.log_time == m.publish_time for m in written)
+    assert [m.log_time for m in written] == sorted(m.log_time for m in written)
