@@ -1,4 +1,4 @@
-"""``headingkit logs info|repair|plot``: inspect, recover and plot MCAP recordings."""
+"""``headingkit logs info|check|repair|plot``: inspect, check, recover and plot MCAP recordings."""
 
 from __future__ import annotations
 
@@ -79,6 +79,25 @@ def repair_command(
     stdout.print(f"wrote {result.output} ({result.messages_written} messages)", highlight=False)
 
 
+def check_command(
+    files: Annotated[list[Path], typer.Argument(help="MCAP file(s) to check.", show_default=False)],
+    json_output: Annotated[bool, typer.Option("--json", help="Print machine-readable JSON.")] = False,
+) -> None:
+    """Check files against the MCAP format, as the MCAP tools' ``doctor`` does (message order, chunk and message
+    indexes, summary statistics, CRCs, schemas); exit code 1 when any file has an error or a warning."""
+    from headingkit.recording.conformance import check
+
+    results = [check(f) for f in files]
+    if json_output:
+        print_json([{"path": str(r.path), "errors": r.errors, "warnings": r.warnings, "messages": r.messages,
+                     "chunks": r.chunks} for r in results])  # fmt: skip
+    else:
+        for r in results:
+            stdout.print(str(r), highlight=False, markup=False, soft_wrap=True)
+    if not all(r.ok for r in results):
+        raise typer.Exit(1)
+
+
 def plot_command(
     files: Annotated[list[Path], typer.Argument(help="MCAP recording(s) of one drive.", show_default=False)],
     out: Annotated[Path, typer.Option("--out", "-o", help="PNG to write.")],
@@ -110,6 +129,7 @@ def register(app: typer.Typer) -> None:
     """Add the ``logs`` command group."""
     logs = typer.Typer(help="Inspect and repair MCAP recordings.", no_args_is_help=True)
     logs.command("info")(info_command)
+    logs.command("check")(check_command)
     logs.command("repair")(repair_command)
     logs.command("plot")(plot_command)
     app.add_typer(logs, name="logs")

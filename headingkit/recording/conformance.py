@@ -425,7 +425,7 @@ def _check_summary(st: _State, data: bytes) -> None:
         if m is None or m.name != mi.name:
             st.error(f"MetadataIndex {mi.name!r} does not match a metadata record at offset {mi.offset}")
     for so in st.summary_offsets:
-        if so.group_start + 9 > len(data) or data[so.group_start] != so.group_opcode:
+        if so.group_length and (so.group_start + 9 > len(data) or data[so.group_start] != so.group_opcode):
             st.error(f"SummaryOffset for opcode {so.group_opcode:#04x} does not point at such a record")
     if len(st.statistics) > 1:
         st.error("more than one Statistics record")
