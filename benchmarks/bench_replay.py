@@ -1,133 +1,130 @@
-"""Replay throughput (printed, never asserted): `headingkit replay` end to end vs the live pipeline on the same data.
+"""Replay throughput (printed, never asserted): `headingkit replay` as a user runs it, beside the API.
 
-Run: ``python benchmarks/bench_replay.py [--minutes 60]``. A simulated drive at 200 Hz is recorded the way
-``headingkit run --simulate`` records it (``/can/rx`` 3 frames per sample, ``/imu/raw``, every derived topic,
-``/truth/*``), then:
+Run: ``python benchmarks/bench_replay.py [--minutes 15 60] [--logs DIR]``. For each length a recording is made the
+way a user makes one, ``headingkit run --simulate --duration S`` (the built-in van at 200 Hz: ``/can/rx``,
+``/imu/raw``, every derived topic, ``/truth/*``; online recalibration as configured), then:
 
-* replay: :func:`headingkit.offline.replay` (read + copy raw topics + pipeline + record derived topics), with its
-  file half in a worker process (the default on ≥ 2 cores) and all in one process (``parallel=False``);
-* live: the same samples through :class:`~headingkit.pipeline.Pipeline` in live-sized blocks (10 samples = 50 ms,
-  as ``run`` polls) recording to MCAP, and without recording;
-* where time goes: reading the log's tables, the pipeline's numeric work alone.
+* **CLI**: ``headingkit replay FILE --vehicle configs/simulated.toml --out NEW.mcap`` as a whole process with
+  default options (start-up, imports, the worker process, writing and syncing the output included): wall time,
+  samples per wall second, and the CPU time of the process and its worker (what a busy machine does not inflate);
+* **API**: :func:`headingkit.offline.replay` on the same file in this process (defaults);
+* the pipeline alone on the same samples in 2000-sample blocks (no files), for scale.
 
-Throughput is per sample and scales linearly, so ``--minutes 10`` gives the 1-hour figure within a few percent.
+The machine's load average is printed with each figure: on a shared machine wall-clock figures are only
+meaningful when it is quiet (load < ~0.5 on 2 cores); CPU times are less affected. ``--logs DIR`` keeps the
+recordings there and reuses them on the next run (the hour takes a few minutes to record).
+
+Goal (issue 15): ≥ 100 000 samples/s end to end for the 1-hour recording with defaults.
 """
 
 from __future__ import annotations
 
 import argparse
 import os
+import resource
+import subprocess
+import sys
 import tempfile
 import time
 from pathlib import Path
 
-from headingkit.calibration import Calibration
-from headingkit.canbus import drive_frames, frames_to_columns
-from headingkit.config import load_config
-from headingkit.offline import load_drive, replay
-from headingkit.pipeline import Pipeline
-from headingkit.recording import Recorder, RecordingSettings, read_tables
-from headingkit.session import TruthWriter
-from headingkit.simulation import simulate
-from headingkit.sources import simulation_epoch
-from headingkit.vehicle import data_decimal_year
-
 REPO = Path(__file__).resolve().parents[1]
+VEHICLE = REPO / "configs" / "simulated.toml"
 
 
-def _settings(directory: Path) -> RecordingSettings:
-    return RecordingSettings(directory=str(directory), max_file_size_mb=0.0, max_duration_s=0.0, fsync="never")
+def _load() -> str:
+    one, five, _ = os.getloadavg()
+    return f"load {one:.2f} (1 min) {five:.2f} (5 min)"
 
 
-def make_log(directory: Path, minutes: float) -> tuple[list[Path], object]:
-    config = load_config(REPO / "configs" / "simulated.toml")
-    cal = Calibration.load(config.calibration_path)
-    t0 = simulation_epoch()
-    drive = simulate("drive", duration_s=60.0 * minutes, seed=1, errors_seed=0, decimal_year=data_decimal_year(t0))
-    frames = list(drive_frames(drive, config.can, t0=t0))
-    with Recorder(directory, vehicle=config.name, config=config.to_dict(), settings=_settings(directory)) as rec:
-        pipe = Pipeline(config, cal, recorder=rec, persist=False)
-        truth = TruthWriter(drive, t0)
-        fi = 0
-        block = 200  # 1 s: the chunks of a live recording
-        for i in range(0, len(drive.t), block):
-            t = drive.t[i : i + block] + t0
-            fj = fi
-            while fj < len(frames) and frames[fj].timestamp <= t[-1]:
-                fj += 1
-            if fj > fi:
-                rec.write_block("/can/rx", *frames_to_columns(frames[fi:fj]))
-                fi = fj
-            sl = slice(i, i + block)
-            pipe.process(t, drive.gyr[sl], drive.acc[sl], drive.mag[sl], drive.speed_mps[sl])
-            truth.write(rec, t)
-        files = list(rec.paths)
-    return files, config
+def _children_cpu() -> float:
+    r = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return r.ru_utime + r.ru_stime
+
+
+def _headingkit(*args: str) -> list[str]:
+    return [sys.executable, "-m", "headingkit.cli", *args]
+
+
+def make_recording(directory: Path, minutes: float) -> Path:
+    """``headingkit run --simulate --duration`` into ``directory`` (reused when it holds one already)."""
+    found = sorted(directory.rglob("*.mcap"))
+    if found:
+        return found[0]
+    t = time.perf_counter()
+    cmd = _headingkit("run", "--simulate", "--duration", str(60 * minutes), "--log-dir", str(directory), "--quiet")
+    subprocess.run(cmd, check=True, capture_output=True)
+    (path,) = sorted(directory.rglob("*.mcap"))
+    print(
+        f"recorded {path.name}: {minutes:g} min, {path.stat().st_size / 1e6:.0f} MB in {time.perf_counter() - t:.0f} s"
+    )
+    return path
+
+
+def cli_replay(path: Path, out: Path) -> tuple[float, float]:
+    """Wall and CPU time (s) of ``headingkit replay`` as a whole process (its worker process included)."""
+    # the console script as installed (`headingkit`), else the module: either way a fresh interpreter
+    script = Path(sys.executable).with_name("headingkit")
+    cmd = [str(script)] if script.exists() else _headingkit()
+    cmd += ["replay", str(path), "--vehicle", str(VEHICLE), "--out", str(out)]
+    cpu0 = _children_cpu()
+    t0 = time.perf_counter()
+    subprocess.run(cmd, check=True, capture_output=True)
+    wall = time.perf_counter() - t0
+    return wall, _children_cpu() - cpu0
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__)
-    parser.add_argument("--minutes", type=float, default=60.0, help="length of the simulated log, min")
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--minutes", type=float, nargs="+", default=[15.0, 60.0], help="recording lengths, min")
+    parser.add_argument("--logs", type=Path, default=None, help="keep (and reuse) the recordings here")
     args = parser.parse_args()
+
+    from headingkit.calibration import Calibration
+    from headingkit.config import load_config
+    from headingkit.offline import load_drive, replay
+    from headingkit.pipeline import Pipeline
+
+    config = load_config(VEHICLE)
+    cal = Calibration.load(config.calibration_path)
     with tempfile.TemporaryDirectory() as tmp:
-        d = Path(tmp)
-        t = time.perf_counter()
-        files, config = make_log(d / "log", args.minutes)
-        os.sync()  # the log on the disk, as a recorded one is: its write-back must not load the timed runs
-        size = sum(p.stat().st_size for p in files) / 1e6
-        print(f"log: {args.minutes:g} min at 200 Hz, {size:.0f} MB, made in {time.perf_counter() - t:.1f} s")
-        cal = Calibration.load(config.calibration_path)  # type: ignore[attr-defined]
-
-        t = time.perf_counter()
-        tables = read_tables(files, ["/imu/raw", "/mag/calibrated", "/heading", "/ekf/state", "/tf", "/can/rx",
-                                     "/truth/pose", "/truth/sensor"])  # fmt: skip
-        n_msgs = sum(len(tab) for tab in tables.values())
-        read_s = time.perf_counter() - t
-        del tables  # ~1 GB of rows for an hour: not kept while the replays run
-        t = time.perf_counter()
-        drive = load_drive(files, config)  # type: ignore[arg-type]
-        load_s = time.perf_counter() - t
-        n = len(drive)
-        print(f"samples {n:,}; messages {n_msgs:,}")
-        print(f"  read_tables, every per-sample topic: {read_s:7.2f} s  {n / read_s:10,.0f} samples/s")
-        print(f"  load_drive (/imu/raw,/heading,/truth/pose): {load_s:7.2f} s  {n / load_s:10,.0f} samples/s")
-
-        results = {}
-        for parallel, label in ((True, "file half in a worker process"), (False, "all in one process")):
-            res = replay(files, config, cal, d / f"replayed-{parallel}.mcap", parallel=parallel)  # type: ignore[arg-type]
+        base = args.logs if args.logs is not None else Path(tmp)
+        for minutes in args.minutes:
+            path = make_recording(base / f"run-{minutes:g}min", minutes)
             os.sync()
-            results[parallel] = res
-            print(f"replay end to end, {label:30s}: {res.wall_s:7.2f} s  {res.samples_per_s:10,.0f} samples/s")
-            for k, v in res.time_s.items():
-                print(f"    {k:44s} : {v:7.2f} s  ({100 * v / res.wall_s:4.1f} % of the wall time)")
-            cpu = ", ".join(f"{k} {v:.2f} s" for k, v in res.cpu_s.items())
-            print(f"    CPU time: {cpu}")
-        res = results[True]
+            n = len(load_drive([path], config))
+            print(f"\n{minutes:g}-minute recording: {n:,} samples ({path.stat().st_size / 1e6:.0f} MB)")
 
-        for label, block, record in (
-            ("live blocks of 10, recording", 10, True),
-            ("live blocks of 10, no recording", 10, False),
-            ("blocks of 2000, no recording", 2000, False),
-        ):
-            with Recorder(d / label.replace(" ", "_").replace(",", ""), vehicle=config.name,  # type: ignore[attr-defined]
-                          settings=_settings(d)) if record else _Null() as rec:  # fmt: skip
-                pipe = Pipeline(config, cal, recorder=rec if record else None, persist=False)  # type: ignore[arg-type]
-                t = time.perf_counter()
-                for i in range(0, n, block):
-                    sl = slice(i, i + block)
-                    pipe.process(drive.t[sl], drive.gyr[sl], drive.acc[sl], drive.mag[sl], drive.speed_mps[sl])
-                wall = time.perf_counter() - t
-            print(f"pipeline, {label:40s}: {wall:7.2f} s  {n / wall:10,.0f} samples/s")
+            out = Path(tmp) / f"cli-{minutes:g}.mcap"
+            load = _load()
+            wall, cpu = cli_replay(path, out)
+            print(f"  CLI `headingkit replay` (whole process, defaults): {wall:6.2f} s  {n / wall:9,.0f} samples/s  "
+                  f"CPU {cpu:5.2f} s (process + worker)  [{load}]")  # fmt: skip
+            out.unlink()
 
-        print(f"target: ≥ 100,000 samples/s end to end; replay reached {res.samples_per_s:,.0f} samples/s")
+            out = Path(tmp) / f"api-{minutes:g}.mcap"
+            load = _load()
+            res = replay([path], config, cal, out)
+            cpu_text = ", ".join(f"{k} {v:.2f} s" for k, v in res.cpu_s.items())
+            print(
+                f"  API replay() ({'worker process' if res.parallel else 'one process'}):"
+                f"               {res.wall_s:6.2f} s  {res.samples_per_s:9,.0f} samples/s  CPU {cpu_text}  [{load}]"
+            )
+            for k, v in res.time_s.items():  # fmt: skip
+                print(f"      {k:42s} {v:6.2f} s")
+            out.unlink()
 
-
-class _Null:
-    def __enter__(self) -> None:
-        return None
-
-    def __exit__(self, *exc: object) -> None:
-        return None
+            drive = load_drive([path], config)
+            pipe = Pipeline(config, cal, persist=False)
+            load = _load()
+            t0, c0 = time.perf_counter(), time.process_time()
+            for i in range(0, n, 2000):
+                sl = slice(i, i + 2000)
+                pipe.process(drive.t[sl], drive.gyr[sl], drive.acc[sl], drive.mag[sl], drive.speed_mps[sl])
+            wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+            print(f"  pipeline alone, 2000-sample blocks, no files:   {wall:6.2f} s  {n / wall:9,.0f} samples/s  "
+                  f"CPU {cpu:5.2f} s  [{load}]")  # fmt: skip
+    print("\ngoal: ≥ 100,000 samples/s end to end (CLI, defaults) for the 1-hour recording")
 
 
 if __name__ == "__main__":

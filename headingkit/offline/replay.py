@@ -27,7 +27,7 @@ import time
 from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -45,9 +45,11 @@ from headingkit.offline.replay_files import (
     open_file_side,
     progress_fraction,
 )
-from headingkit.pipeline import Pipeline
 from headingkit.recording import Recorder, RecordingSettings
 from headingkit.recording.sink import RecordSink
+
+if TYPE_CHECKING:  # imported when the pipeline is built: a worker starting meanwhile overlaps the import
+    from headingkit.pipeline import Pipeline
 
 __all__ = ["COPIED_TOPICS", "ReplayResult", "heading_stats", "replay"]
 
@@ -203,6 +205,8 @@ class _Job:
     block_samples: int
 
     def pipeline(self, recorder: RecordSink) -> Pipeline:
+        from headingkit.pipeline import Pipeline
+
         return Pipeline(
             self.config, self.calibration, recorder=recorder, recalibration=self.recalibration, persist=False
         )

@@ -500,16 +500,25 @@ class _InWorker:
             target=worker_main, args=(spec, self._requests, self._replies), name="headingkit-replay-files", daemon=True
         )
         self._process.start()
+        self._heard = False
 
     def _reply(self) -> Window | NoMoreWindows | Done:
         while True:
             try:
                 reply = self._replies.get(timeout=_POLL_S)
+                self._heard = True
                 break
             except queue.Empty:
                 if not self._process.is_alive():
                     code = self._process.exitcode
-                    raise RecordingError(f"the replay's file process ended unexpectedly (exit code {code})") from None
+                    hint = "" if self._heard else (
+                        "; it ended before its first reply: when replay() is called from a script, the call must "
+                        "be under `if __name__ == '__main__':` (the worker is started with multiprocessing's spawn "
+                        "method, which imports the main module), or pass parallel=False"
+                    )  # fmt: skip
+                    raise RecordingError(
+                        f"the replay's file process ended unexpectedly (exit code {code}){hint}"
+                    ) from None
         if isinstance(reply, Failed):
             if reply.error is not None:
                 raise reply.error

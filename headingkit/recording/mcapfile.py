@@ -358,7 +358,9 @@ def _payloads(buf: np.ndarray, offsets: np.ndarray, channel_id: int, size: int) 
     if np.all(np.diff(offsets) == stride):  # back-to-back records: a reshape, no gather
         records = buf[start : start + n * stride].reshape(n, stride)
     else:  # records of several topics interleaved in time order: take each record-sized window at its offset
-        records = np.lib.stride_tricks.sliding_window_view(buf, stride)[offsets]
+        windows = np.lib.stride_tricks.as_strided(buf, shape=(buf.shape[0] - stride + 1, stride), strides=(1, 1),
+                                                  writeable=False)  # fmt: skip
+        records = windows[offsets]  # windows[o]: the record-sized slice at offset o (copied out by the take)
     # every record must be a Message of this channel with this channel's payload size
     expected = np.frombuffer(_MESSAGE_HEAD.pack(Opcode.MESSAGE, stride - 9, channel_id), dtype=np.uint8)
     heads = records[:, : expected.shape[0]]

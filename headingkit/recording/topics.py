@@ -500,11 +500,13 @@ DERIVED_TOPICS: tuple[str, ...] = (
 """What the pipeline writes (``/calibration/events`` and ``/log`` may stay empty, but are always listed)."""
 
 
-def session_topics(*, truth: bool = False, raw: bool = True) -> tuple[str, ...]:
+def session_topics(*, truth: bool = False, raw: bool = True, gnss: bool = False) -> tuple[str, ...]:
     """The topics of one run, in the order a recording registers them (raw data first; this is also the order of
-    messages with equal log times): ``truth`` adds the simulator's, ``raw=False`` leaves out ``/can/rx`` and
-    ``/imu/raw``."""
-    return (*(RAW_TOPICS if raw else ()), *(TRUTH_TOPICS if truth else ()), *DERIVED_TOPICS)
+    messages with equal log times): ``truth`` adds the simulator's, ``gnss`` the receiver's fixes (and their truth),
+    ``raw=False`` leaves out ``/can/rx`` and ``/imu/raw``."""
+    raw_topics = (*(RAW_TOPICS if raw else ()), *(("/gnss",) if gnss else ()))
+    truth_topics = (*TRUTH_TOPICS, *(("/truth/gnss",) if gnss else ())) if truth else ()
+    return (*raw_topics, *truth_topics, *DERIVED_TOPICS)
 
 
 def get_topic(name: str) -> Topic:
