@@ -523,7 +523,7 @@ class _InWorker:
             if reply.error is not None:
                 raise reply.error
             raise RuntimeError(f"the replay's file process failed:\n{reply.text}")
-        return reply  # type: ignore[no-any-return]
+        return reply
 
     def windows(self) -> Iterator[WindowSamples]:
         while True:

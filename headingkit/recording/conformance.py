@@ -406,9 +406,9 @@ def _check_summary(st: _State, data: bytes) -> None:
             if said != actual:
                 st.error(f"{where}: {name} {said!r}, the chunk has {actual!r}")
         actual_offsets = st.index_offsets.get(ci.chunk_start_offset, {})
-        if dict(ci.message_index_offsets) != actual_offsets:
-            said = dict(ci.message_index_offsets)
-            st.error(f"{where}: message_index_offsets {said} != where the records are, {actual_offsets}")
+        index_said = dict(ci.message_index_offsets)
+        if index_said != actual_offsets:
+            st.error(f"{where}: message_index_offsets {index_said} != where the records are, {actual_offsets}")
         for c in channels:
             if c not in st.summary_channels:
                 st.error(f"{where}: channel {c} of an indexed chunk is not repeated in the summary")
@@ -430,7 +430,7 @@ def _check_summary(st: _State, data: bytes) -> None:
     if len(st.statistics) > 1:
         st.error("more than one Statistics record")
     for stats in st.statistics[:1]:
-        expected = {
+        expected: dict[str, int | None] = {
             "message_count": st.report.messages,
             "chunk_count": len(chunks),
             "schema_count": len(st.schemas),
@@ -445,6 +445,6 @@ def _check_summary(st: _State, data: bytes) -> None:
             if getattr(stats, name) != value:
                 st.error(f"Statistics.{name} {getattr(stats, name)}, the file holds {value}")
         counts = {c: n for c, n in st.counts.items() if n}
-        said = {c: n for c, n in stats.channel_message_counts.items() if n}
-        if counts != said:
-            st.error(f"Statistics.channel_message_counts {said} != the messages per channel {counts}")
+        stated = {c: n for c, n in stats.channel_message_counts.items() if n}
+        if counts != stated:
+            st.error(f"Statistics.channel_message_counts {stated} != the messages per channel {counts}")

@@ -29,7 +29,7 @@ import struct
 import zlib
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import Any, BinaryIO
+from typing import IO, Any
 
 import numpy as np
 from mcap.data_stream import RecordBuilder
@@ -168,7 +168,7 @@ def chunk_records(pieces: Sequence[Messages], latest_ns: int) -> ChunkContent:
         entries[:, 0] = written[sel]
         entries[:, 1] = offsets_sorted[sel]
         index[int(sorted_channels[sel[0]])] = entries
-    return ChunkContent(memoryview(out), int(order.shape[0]), int(written[0]), int(written[-1]), index)
+    return ChunkContent(out.data, int(order.shape[0]), int(written[0]), int(written[-1]), index)
 
 
 def _record_sizes(m: Messages) -> np.ndarray:
@@ -251,7 +251,7 @@ class McapWriter:
     """
 
     def __init__(
-        self, stream: BinaryIO, *, compression: str = "zstd", zstd_level: int = 1, library: str, profile: str = ""
+        self, stream: IO[bytes], *, compression: str = "zstd", zstd_level: int = 1, library: str, profile: str = ""
     ) -> None:
         if compression not in COMPRESSIONS:
             raise RecordingError(f"chunk compression {compression!r} must be one of {', '.join(COMPRESSIONS)}")
@@ -373,7 +373,7 @@ class McapWriter:
         chunk_length = self._pos - chunk_start
         index_offsets = {}
         index_start = self._pos
-        parts = []
+        parts: list[bytes] = []
         offset = index_start
         for channel_id in sorted(content.index):
             entries = content.index[channel_id].astype("<u8", copy=False).tobytes()
