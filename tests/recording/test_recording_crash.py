@@ -94,6 +94,7 @@ def test_sigint_and_sigterm_finish_the_file_and_lose_nothing(tmp_path: Path, sig
     got = [(m.topic, m.t_ns, m.data) for m in read_messages(path)]
     assert result.message_count == len(got)
     n_topics = len(TOPICS_PER_SAMPLE)
-    # every sample reported as written is there; at most the one being written when the signal came is partial
-    assert (last + 1) * n_topics <= len(got) < (last + 2) * n_topics
+    # every sample reported as written is there; after them at most the one being written when the signal came,
+    # partial or whole (a signal between its last write and its report line leaves it whole but unreported)
+    assert (last + 1) * n_topics <= len(got) <= (last + 2) * n_topics
     assert got == _expected(last + 2)[: len(got)]
