@@ -136,7 +136,7 @@ def bench_realtime(root: Path, seconds: float, block_ms: float) -> None:
         share = (rec_cpu - base_cpu * rec_wall / base_wall) / rec_wall
         print(
             f"real time  : 200 Hz × {PER_SAMPLE_TOPICS} topics in {block_ms:g} ms blocks, {rec_wall:.1f} s, "
-            f"fsync={fsync}: recording costs {100 * share:.2f} % of a core (target ≤ 2 %)"
+            f"fsync={fsync}: recording costs {100 * share:.2f} % of a core (target ≤ 1 %)"
         )
 
 

@@ -138,7 +138,7 @@ def chunk_records(pieces: Sequence[Messages], latest_ns: int) -> ChunkContent:
     3. Each piece's records are built as one array (head + payload rows) and put at their offsets: fixed-size
        records with one fancy-index assignment into a sliding-window view of the chunk, JSON ones one by one.
     """
-    pieces = [m for m in pieces if len(m)]
+    pieces = _by_channel([m for m in pieces if len(m)])
     if not pieces:
         return ChunkContent(b"", 0, 0, 0, {})
     counts = [len(m) for m in pieces]
@@ -169,6 +169,32 @@ def chunk_records(pieces: Sequence[Messages], latest_ns: int) -> ChunkContent:
         entries[:, 1] = offsets_sorted[sel]
         index[int(sorted_channels[sel[0]])] = entries
     return ChunkContent(out.data, int(order.shape[0]), int(written[0]), int(written[-1]), index)
+
+
+def _by_channel(pieces: list[Messages]) -> list[Messages]:
+    """The pieces of each channel joined into one, in the order given (a live chunk has ten blocks of each topic):
+    the same records in the same order, since the sort keeps the given order only among equal channels."""
+    grouped: dict[int, list[Messages]] = {}
+    for m in pieces:
+        grouped.setdefault(m.channel_id, []).append(m)
+    out = []
+    for channel_id, group in grouped.items():
+        if len(group) == 1:
+            out.append(group[0])
+            continue
+        sizes = {m.fixed_size for m in group}
+        if len(sizes) == 1 and None not in sizes:
+            payloads: np.ndarray | list[bytes] = np.concatenate([np.asarray(m.payloads) for m in group])
+        else:
+            payloads = [m.payload(i) for m in group for i in range(len(m))]
+        publish = None
+        if any(m.publish_times is not None for m in group):
+            publish = np.concatenate([m.log_times if m.publish_times is None else m.publish_times for m in group])
+        out.append(
+            Messages(channel_id, np.concatenate([m.log_times for m in group]), payloads,
+                     np.concatenate([m.sequences for m in group]), publish)
+        )  # fmt: skip
+    return out
 
 
 def _record_sizes(m: Messages) -> np.ndarray:
