@@ -20,6 +20,7 @@ error names the file, the key and what was expected. Example (see ``configs/exam
     file = "example-van.cal.toml"   # relative to this config file
 
     [can] / [can_output] / [fusion] / [recalibration] / [recording]   # the stages' settings
+    [gnss]                # when a GNSS course is a heading reference (receiver: [can.gnss])
 """
 
 from __future__ import annotations
@@ -37,6 +38,7 @@ from headingkit.canbus.settings import CanOutputSettings, CanSettings
 from headingkit.conventions import FloatArray, matrix_from_euler_deg
 from headingkit.errors import ConfigError
 from headingkit.fusion.settings import FusionSettings
+from headingkit.gnss import GnssSettings
 from headingkit.ranges import check_range
 from headingkit.recal.settings import RecalSettings
 from headingkit.recording.settings import RecordingSettings
@@ -155,6 +157,7 @@ class VehicleFile(BaseModel):
     fusion: section_model(FusionSettings) = Field(default_factory=section_model(FusionSettings))  # type: ignore[valid-type]
     recalibration: section_model(RecalSettings) = Field(default_factory=section_model(RecalSettings))  # type: ignore[valid-type]
     recording: section_model(RecordingSettings) = Field(default_factory=section_model(RecordingSettings))  # type: ignore[valid-type]
+    gnss: section_model(GnssSettings) = Field(default_factory=section_model(GnssSettings))  # type: ignore[valid-type]
 
     @model_validator(mode="before")
     @classmethod
@@ -181,6 +184,7 @@ class VehicleConfig:
     fusion: FusionSettings
     recalibration: RecalSettings
     recording: RecordingSettings
+    gnss: GnssSettings = dataclasses.field(default_factory=GnssSettings)
 
     def to_dict(self) -> dict[str, Any]:
         """The config as a TOML-ready dict (what goes into MCAP metadata and back into a file)."""
@@ -195,7 +199,7 @@ class VehicleConfig:
         doc["mounting"] = settings_to_dict(self.mounting)
         doc["location"] = settings_to_dict(self.location)
         doc["calibration"] = {"file": cal}
-        for key in ("can", "can_output", "fusion", "recalibration", "recording"):
+        for key in ("can", "can_output", "fusion", "recalibration", "recording", "gnss"):
             doc[key] = settings_to_dict(getattr(self, key))
         return doc
 
@@ -239,6 +243,7 @@ def parse_config(document: dict[str, Any], *, source: str = "<config>", path: Pa
             fusion=build_settings(FusionSettings, doc.fusion),
             recalibration=build_settings(RecalSettings, doc.recalibration),
             recording=build_settings(RecordingSettings, doc.recording),
+            gnss=build_settings(GnssSettings, doc.gnss),
         )
     except ConfigError as err:
         raise ConfigError(f"{source}: {err}") from err

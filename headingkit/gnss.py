@@ -30,7 +30,7 @@ from headingkit.conventions import FloatArray, wrap_pi
 from headingkit.errors import InputError
 from headingkit.ranges import check_range
 
-__all__ = ["GnssCourse", "GnssFixes", "GnssSettings", "course_references"]
+__all__ = ["GnssCourse", "GnssFixes", "GnssSettings", "HeadingOffset", "course_references", "heading_offset"]
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
@@ -175,6 +175,14 @@ class GnssCourse:
         z = np.zeros(0)
         return cls(z, z.copy(), z.copy(), z.copy(), np.zeros(0, dtype=bool))
 
+    @classmethod
+    def concatenate(cls, parts: Sequence[GnssCourse]) -> GnssCourse:
+        """Consecutive pieces joined."""
+        if not parts:
+            return cls.empty()
+        names = ("t", "course_rad", "speed_mps", "sigma_rad", "valid")
+        return cls(*(np.concatenate([getattr(p, n) for p in parts]) for n in names))
+
     def usable(self) -> GnssCourse:
         """Only the valid fixes."""
         v = self.valid
@@ -227,3 +235,61 @@ def course_references(
         & (sigma <= math.radians(s.max_sigma_deg))
     )
     return GnssCourse(fixes.t, course, speed, np.where(valid, sigma, np.inf), valid)
+
+
+@dataclass(frozen=True, slots=True)
+class HeadingOffset:
+    """A constant heading offset estimated from GNSS course: ``course − heading``, robustly.
+
+    Attributes:
+        offset_rad: the offset (median of the wrapped differences), rad, in (−π, π].
+        sigma_rad: its standard error, rad (from the spread of the per-stretch means; see :func:`heading_offset`).
+        rms_rad: RMS of the differences about the offset, rad (what is left per fix).
+        n: differences used. stretches: independent straight stretches they came from.
+    """
+
+    offset_rad: float
+    sigma_rad: float
+    rms_rad: float
+    n: int
+    stretches: int
+
+
+STRETCH_GAP_S = 2.0
+"""Consecutive references more than this apart belong to different straight stretches, s."""
+
+
+def heading_offset(t: ArrayLike, difference_rad: ArrayLike) -> HeadingOffset:
+    """Robust constant offset of ``course − heading`` differences (rad) at times ``t`` (s).
+
+    The differences of one straight stretch share their errors (the same heading, the same calibration error, a
+    slowly wandering receiver error), so they are not independent: the standard error comes from the spread of
+    the per-stretch medians over the stretches (references more than :data:`STRETCH_GAP_S` apart start a new
+    one), ``1.2533 · 1.4826 · MAD / √stretches``; with fewer than 3 stretches from the per-fix spread with one
+    independent value per 10 fixes. Outliers (a reversal, a glitch) do not move the median.
+    """
+    tt = np.asarray(t, dtype=float).reshape(-1)
+    d = wrap_pi(np.asarray(difference_rad, dtype=float).reshape(-1))
+    ok = np.isfinite(d) & np.isfinite(tt)
+    tt, d = tt[ok], d[ok]
+    n = int(d.size)
+    if n == 0:
+        return HeadingOffset(math.nan, math.inf, math.nan, 0, 0)
+    # the median on the circle: centre on a first estimate so that the wrap lies opposite
+    centre = math.atan2(float(np.mean(np.sin(d))), float(np.mean(np.cos(d))))
+    rel = wrap_pi(d - centre)
+    offset = float(wrap_pi(centre + float(np.median(rel))))
+    res = wrap_pi(d - offset)
+    rms = float(np.sqrt(np.mean(res**2)))
+    starts = np.flatnonzero(np.diff(tt) > STRETCH_GAP_S) + 1
+    groups = np.split(res, starts)
+    medians = np.array([np.median(g) for g in groups])
+    k = medians.size
+    mad_to_sigma = 1.4826
+    if k >= 3:
+        spread = mad_to_sigma * float(np.median(np.abs(medians - np.median(medians))))
+        sigma = 1.2533 * max(spread, 1e-12) / math.sqrt(k)
+    else:
+        spread = mad_to_sigma * float(np.median(np.abs(res)))
+        sigma = 1.2533 * max(spread, 1e-12) / math.sqrt(max(n / 10.0, 1.0))
+    return HeadingOffset(offset, sigma, rms, n, k)

@@ -28,12 +28,13 @@ from headingkit.fusion.filter import HeadingFilter
 from headingkit.fusion.result import HeadingResult
 from headingkit.fusion.settings import FusionSettings
 from headingkit.fusion.wmm import EarthField
+from headingkit.gnss import GnssCourse, GnssFixes
 from headingkit.recal.batch import RecalRun, for_filter, run_with_recalibration
 from headingkit.recal.events import CalibrationEvent, EventKind, RecalState, calibration_params
 from headingkit.recal.recalibrator import Recalibrator
 from headingkit.recal.residual import CalibrationLike
 from headingkit.recording.encoding import stamp
-from headingkit.recording.messages import calibration_event, frame_transform_columns
+from headingkit.recording.messages import calibration_event, frame_transform_columns, location_fix
 from headingkit.recording.sink import RecordSink
 from headingkit.vehicle import data_decimal_year, fusion_settings_for, vehicle_earth_field
 
@@ -57,6 +58,7 @@ class BlockOutput:
     states: list[RecalState]
     events: list[CalibrationEvent]
     swapped: bool
+    gnss: GnssCourse = field(default_factory=GnssCourse.empty)
 
     @staticmethod
     def concatenate(parts: Sequence[BlockOutput]) -> BlockOutput:
@@ -68,6 +70,7 @@ class BlockOutput:
             states=[s for p in parts for s in p.states],
             events=[e for p in parts for e in p.events],
             swapped=any(p.swapped for p in parts),
+            gnss=GnssCourse.concatenate([p.gnss for p in parts]),
         )
 
 
@@ -124,6 +127,8 @@ class Pipeline:
         self.fusion_settings: FusionSettings | None = None
         self._filter: HeadingFilter | None = None
         self._recalibrator: Recalibrator | None = None
+        self._pending_gnss = GnssFixes.empty()  # fixes newer than the last sample processed
+        self._last_fix: tuple[float, float] | None = None  # (t, course_rad) of the last fix processed
 
     def start(self, t0: float) -> None:
         """Build the stages for data starting at ``t0`` (s; a UNIX time dates WMM, otherwise today is used).
@@ -183,11 +188,14 @@ class Pipeline:
         acc: FloatArray,
         mag: FloatArray,
         speed_mps: FloatArray | None = None,
+        gnss: GnssFixes | None = None,
     ) -> BlockOutput:
         """Run N samples through every stage, in order.
 
         Args are sensor frame: t (N,) s, gyr (N, 3) rad/s, acc (N, 3) m/s², mag (N, 3) raw µT; ``speed_mps`` (N,)
-        forward wheel speed, m/s, NaN where unknown, or None when the vehicle has no speed source.
+        forward wheel speed, m/s, NaN where unknown, or None when the vehicle has no speed source; ``gnss`` the GNSS
+        fixes received with these samples (same clock), or None. Fixes after the last sample wait for the next block:
+        each fix belongs to the first sample at or after its time, however the samples are split into blocks.
         """
         t_arr = np.asarray(t, dtype=float)
         if t_arr.size == 0:
@@ -204,7 +212,17 @@ class Pipeline:
         marks = (np.flatnonzero(np.diff(window) != 0) + 1).tolist()
         self._residual_window = float(window[-1])
         self._t_last = float(t_arr[-1])
-        return self._process_block(t_arr, gyr, acc, mag, speed, marks)
+        return self._process_block(t_arr, gyr, acc, mag, speed, marks, self._ready_fixes(gnss, float(t_arr[-1])))
+
+    def _ready_fixes(self, gnss: GnssFixes | None, t_last: float) -> GnssFixes:
+        """The fixes up to ``t_last`` (s; true courses), keeping later ones for the next block."""
+        pending = self._pending_gnss
+        fixes = pending if gnss is None or not len(gnss) else GnssFixes.concatenate([pending, gnss])
+        if not len(fixes):
+            return fixes
+        later = fixes.t > t_last
+        self._pending_gnss = fixes.select(later)
+        return fixes.select(~later).to_true(self.filter.declination_rad)
 
     def _process_block(
         self,
@@ -214,6 +232,7 @@ class Pipeline:
         mag: FloatArray,
         speed: FloatArray | None,
         marks: list[int],
+        fixes: GnssFixes,
     ) -> BlockOutput:
         g, a, m = self.to_body(gyr), self.to_body(acc), self.to_body(mag)
         cal_before = self.calibration
@@ -226,7 +245,13 @@ class Pipeline:
             speed_mps=speed,
             marks=marks,
             on_mark=lambda k, _: self._record_residual(float(t[k - 1])),
+            gnss=fixes,
+            gnss_settings=self.config.gnss,
+            declination_rad=self.filter.declination_rad,
+            previous_fix=self._last_fix,
         )  # fmt: skip
+        if len(fixes):
+            self._last_fix = (float(fixes.t[-1]), float(fixes.course_rad[-1]))
         out = BlockOutput(
             t=t,
             heading=run.heading,
@@ -234,22 +259,26 @@ class Pipeline:
             states=run.states(),
             events=run.events,
             swapped=bool(run.swaps),
+            gnss=run.course,
         )
         self._count(out, run)
         if self.recorder is not None:
             self._record(self.recorder, t, gyr, acc, mag, speed, out, run)
+            _record_gnss(self.recorder, fixes, run.course)
         return out
 
-    def process_samples(self, samples: Sequence[ImuSample]) -> BlockOutput | None:
-        """Run a list of :class:`headingkit.canbus.ImuSample` (None for an empty list)."""
+    def process_samples(self, samples: Sequence[ImuSample], gnss: GnssFixes | None = None) -> BlockOutput | None:
+        """Run a list of :class:`headingkit.canbus.ImuSample` (None for an empty list; ``gnss`` fixes then wait)."""
         if not samples:
+            if gnss is not None and len(gnss):
+                self._pending_gnss = GnssFixes.concatenate([self._pending_gnss, gnss])
             return None
         t = np.fromiter((s.t for s in samples), float, len(samples))
         gyr = np.array([s.gyr for s in samples], dtype=float)
         acc = np.array([s.acc for s in samples], dtype=float)
         mag = np.array([s.mag for s in samples], dtype=float)
         speed = np.fromiter((s.speed_mps for s in samples), float, len(samples))
-        return self.process(t, gyr, acc, mag, None if np.isnan(speed).all() else speed)
+        return self.process(t, gyr, acc, mag, None if np.isnan(speed).all() else speed, gnss)
 
     # ------------------------------------------------------------------------------------------------ helpers
     @staticmethod
@@ -365,3 +394,25 @@ def _event_message(t_ns: int, event: CalibrationEvent) -> dict[str, Any]:
         detail=event.detail,
         metrics=dict(event.metrics),
     )
+
+
+def _record_gnss(recorder: RecordSink, fixes: GnssFixes, course: GnssCourse) -> None:
+    """``/gnss`` for every fix, ``/location`` (Foxglove's map) for those with a position."""
+    if not len(fixes):
+        return
+    t_ns = np.rint(fixes.t * 1e9).astype(np.int64)
+    recorder.write_block(
+        "/gnss",
+        t_ns,
+        {
+            "course_deg": np.degrees(fixes.course_rad),
+            "speed_mps": fixes.speed_mps,
+            "latitude_deg": fixes.latitude_deg,
+            "longitude_deg": fixes.longitude_deg,
+            "course_sigma_deg": np.degrees(course.sigma_rad),
+            "valid": course.valid,
+        },
+    )
+    for k in np.flatnonzero(np.isfinite(fixes.latitude_deg) & np.isfinite(fixes.longitude_deg)).tolist():
+        tn = int(t_ns[k])
+        recorder.write("/location", tn, location_fix(tn, float(fixes.latitude_deg[k]), float(fixes.longitude_deg[k])))

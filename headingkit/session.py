@@ -26,6 +26,7 @@ from headingkit.canbus.logfiles import LOG_SUFFIXES
 from headingkit.canbus.records import frames_to_columns
 from headingkit.config import VehicleConfig
 from headingkit.errors import ConfigError, InputError, SourceError
+from headingkit.gnss import GnssFixes
 from headingkit.pipeline import BlockOutput, Pipeline
 from headingkit.ranges import check_range
 from headingkit.recal.events import RecalState
@@ -65,7 +66,8 @@ class SessionSummary:
 
 
 class TruthWriter:
-    """Writes ``/truth/pose`` and ``/truth/sensor`` for the samples of a simulated drive as they are processed."""
+    """Writes ``/truth/pose`` and ``/truth/sensor`` (and ``/truth/gnss`` at the receiver's fixes) for the samples of a
+    simulated drive as they are processed."""
 
     def __init__(self, drive: SimulatedDrive, t0: float) -> None:
         self.drive = drive
@@ -93,6 +95,26 @@ class TruthWriter:
             t_ns,
             {"gyro_bias": d.gyro_bias[k], "hard_iron": d.hard_iron[k], "mag_disturbed": d.mag_disturbed[k]},
         )
+        self._write_gnss(recorder, float(d.t[k[0]]), float(d.t[k[-1]]))
+
+    def _write_gnss(self, recorder: RecordSink, t_first: float, t_last: float) -> None:
+        """``/truth/gnss`` of the receiver's fixes from ``t_first`` to ``t_last`` (vehicle time, s; fixes fall on
+        sample times)."""
+        g = self.drive.gnss
+        if g is None or not len(g):
+            return
+        i, j = np.searchsorted(g.t, [t_first - 1e-9, t_last + 1e-9])
+        if j > i:
+            recorder.write_block(
+                "/truth/gnss",
+                np.rint((self.t0 + g.t[i:j]) * 1e9).astype(np.int64),
+                {
+                    "latitude_deg": g.true_latitude_deg[i:j],
+                    "longitude_deg": g.true_longitude_deg[i:j],
+                    "course_deg": g.true_course_deg[i:j],
+                    "speed_mps": g.true_speed_mps[i:j],
+                },
+            )
 
 
 def run_session(
@@ -119,6 +141,7 @@ def run_session(
     try:
         while not source.finished:
             batch = _gather(source, poll_s)
+            fixes: GnssFixes | None = source.take_gnss()  # the pipeline keeps those after a block for the next one
             new_frames = source.take_frames() if recorder is not None or can_logger is not None else []
             if can_logger is not None:
                 for msg in new_frames:
@@ -136,11 +159,14 @@ def run_session(
                 if max_duration_s is not None and samples[-1].t - t_first > max_duration_s:
                     samples = [s for s in samples if s.t - t_first <= max_duration_s]
                     if samples:
-                        _block(pipeline, samples, recorder, truth, publisher, on_block, source, summary)
+                        _block(pipeline, samples, fixes, recorder, truth, publisher, on_block, source, summary)
                     summary.stopped_by = "duration reached"
                     done = True
                     break
-                _block(pipeline, samples, recorder, truth, publisher, on_block, source, summary)
+                _block(pipeline, samples, fixes, recorder, truth, publisher, on_block, source, summary)
+                fixes = None
+            if fixes is not None and len(fixes):  # a batch without samples: the fixes wait in the pipeline
+                pipeline.process_samples([], fixes)
             if done:
                 break
     except KeyboardInterrupt:
@@ -226,6 +252,7 @@ def _gather(source: CanSource, poll_s: float) -> list[ImuSample]:
 def _block(
     pipeline: Pipeline,
     samples: Sequence[ImuSample],
+    fixes: GnssFixes | None,
     recorder: RecordSink | None,
     truth: TruthWriter | None,
     publisher: HeadingPublisher | None,
@@ -233,7 +260,7 @@ def _block(
     source: CanSource,
     summary: SessionSummary,
 ) -> None:
-    out = pipeline.process_samples(samples)
+    out = pipeline.process_samples(samples, fixes)
     if out is None:
         return
     if truth is not None and recorder is not None:

@@ -21,6 +21,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from headingkit.canbus.settings import GnssMapping
 from headingkit.config import VehicleConfig
 from headingkit.errors import SourceError
 from headingkit.simulation import DEFAULT_DECIMAL_YEAR, SimulatedDrive, simulate
@@ -50,11 +51,13 @@ class LogReplay:
 @dataclass(frozen=True, slots=True)
 class Simulation:
     """The built-in simulator: ``scenario`` (see :data:`headingkit.simulation.SCENARIOS`), its length ``duration_s``
-    (None: the scenario's default), s, and ``seed`` (trajectory, noise, events)."""
+    (None: the scenario's default), s, ``seed`` (trajectory, noise, events) and the GNSS receiver's fix rate
+    ``gnss_rate_hz`` (1–10 Hz; 0: none; None: the scenario's default)."""
 
     scenario: str = "drive"
     duration_s: float | None = None
     seed: int = 0
+    gnss_rate_hz: float | None = None
 
 
 Mode = LiveBus | LogReplay | Simulation
@@ -111,6 +114,7 @@ def simulated_drive(sim: Simulation, config: VehicleConfig, *, t0: float) -> Sim
         errors_seed=SIMULATED_VEHICLE_ERRORS_SEED,
         mounting=config.mounting.rotation,
         decimal_year=data_decimal_year(t0) or DEFAULT_DECIMAL_YEAR,
+        gnss_rate_hz=sim.gnss_rate_hz,
         **where,
     )
 
@@ -135,8 +139,11 @@ def open_mode(mode: Mode, config: VehicleConfig, *, realtime: bool = False, keep
         # evaluated at the date of the data, in the run and in any later replay of it.
         t0 = time.time() if realtime else simulation_epoch()
         drive = simulated_drive(mode, config, t0=t0)
+        can_settings = config.can
+        if drive.gnss is not None and can_settings.gnss is None:  # the simulated receiver is always decoded
+            can_settings = dataclasses.replace(can_settings, gnss=GnssMapping())
         source = open_simulation(
-            drive, config.can, realtime=realtime, t0=t0, keep_frames=keep_frames, name=f"simulation:{drive.scenario}"
+            drive, can_settings, realtime=realtime, t0=t0, keep_frames=keep_frames, name=f"simulation:{drive.scenario}"
         )
         return OpenedSource(source, drive, t0)
     if isinstance(mode, LogReplay):

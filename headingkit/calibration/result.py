@@ -136,6 +136,18 @@ class Calibration:
             raise InputError(f"magnetometer samples must have shape (N, 3) or (3,), got {raw.shape}")
         return (raw - self.hard_iron) @ self.matrix.T
 
+    def turned(self, yaw_rad: float, *, reason: str = "") -> Calibration:
+        """The same calibration with its output turned about the body z axis so that every heading it gives grows
+        by ``yaw_rad`` (clockwise seen from above): ``rotation ← R_z(yaw)ᵀ rotation``; soft and hard iron unchanged.
+
+        A magnetometer misaligned in yaw (or a yaw-only drive's unobservable soft-iron rotation) is corrected this
+        way once a heading reference (GNSS course) has measured the offset. ``reason`` is appended to the reason.
+        """
+        c, s = np.cos(yaw_rad), np.sin(yaw_rad)
+        r_z = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+        why = f"{self.reason}; {reason}" if self.reason and reason else (reason or self.reason)
+        return replace(self, rotation=r_z.T @ self.rotation, reason=why)
+
     def invert(self, calibrated: ArrayLike) -> FloatArray:
         """The raw reading that calibrates to ``calibrated`` (N, 3) or (3,)."""
         cal = np.asarray(calibrated, dtype=float)

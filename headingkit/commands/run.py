@@ -126,6 +126,10 @@ def register(app: typer.Typer) -> None:
             float | None, typer.Option(help="Stop after this much vehicle time, s (simulation: its length).")
         ] = None,
         seed: Annotated[int, typer.Option(help="Simulation seed (trajectory, noise, events).")] = 0,
+        gnss: Annotated[
+            float | None,
+            typer.Option("--gnss", help="Simulation: GNSS fix rate, Hz (1-10; 0 = none; default: the scenario's)."),
+        ] = None,
         realtime: Annotated[bool, typer.Option(help="Pace replay/simulation at wall-clock speed.")] = False,
         log_dir: Annotated[
             Path | None, typer.Option(help="Recording root (default: the config's [recording].directory).")
@@ -161,7 +165,7 @@ def register(app: typer.Typer) -> None:
         from headingkit.session import SessionPlan, no_samples_error, run_plan
         from headingkit.vehicle import default_sim_vehicle
 
-        mode = _mode(can_channel, interface, replay, simulate_, scenario, duration, seed)
+        mode = _mode(can_channel, interface, replay, simulate_, scenario, duration, seed, gnss)
         if vehicle is None:
             if not simulate_:
                 raise InputError(f"{_flag(mode)} needs --vehicle configs/<vehicle>.toml")
@@ -187,6 +191,7 @@ def _mode(
     scenario: str,
     duration: float | None,
     seed: int,
+    gnss: float | None,
 ) -> Mode:
     """The one mode the options name (exactly one of --can, --replay, --simulate)."""
     from headingkit.sources import LiveBus, LogReplay, Simulation
@@ -197,7 +202,7 @@ def _mode(
     if replay is not None:
         return LogReplay(replay)
     if simulate_:
-        return Simulation(scenario=scenario, duration_s=duration, seed=seed)
+        return Simulation(scenario=scenario, duration_s=duration, seed=seed, gnss_rate_hz=gnss)
     return LiveBus(channel=can_channel, interface=interface)
 
 

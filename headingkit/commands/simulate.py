@@ -21,6 +21,9 @@ if TYPE_CHECKING:  # the simulator and CAN encoders are imported when the comman
 CSV_COLUMNS = ("mx", "my", "mz", "ax", "ay", "az", "gx", "gy", "gz", "t", "speed_mps")
 """Sensor CSV columns: raw field µT, specific force m/s², angular rate rad/s (sensor axes), time s, vehicle speed
 m/s (what the speed frames carry, before quantisation)."""
+GNSS_COLUMNS = ("lat", "lon", "cog_deg", "sog_mps")
+"""Extra sensor CSV columns of a drive with a GNSS receiver: position deg, course over ground deg (true), speed over
+ground m/s — on the rows of the receiver's fixes, empty on the others."""
 
 TRUTH_COLUMNS = (
     "t",
@@ -49,7 +52,7 @@ def _write_csv_atomic(path: Path, header: tuple[str, ...], data: np.ndarray, *, 
         with tmp.open("w", newline="", encoding="utf-8") as fh:
             writer = csv.writer(fh)
             writer.writerow(header)
-            writer.writerows([f"{v:.9g}" for v in row] for row in data)
+            writer.writerows([f"{v:.9g}" if v == v else "" for v in row] for row in data)  # NaN: empty cell
         os.replace(tmp, path)
     except OSError as err:
         tmp.unlink(missing_ok=True)
@@ -57,8 +60,15 @@ def _write_csv_atomic(path: Path, header: tuple[str, ...], data: np.ndarray, *, 
 
 
 def sensor_table(drive: SimulatedDrive) -> np.ndarray:
-    """(N, 11) array in :data:`CSV_COLUMNS` order."""
-    return np.column_stack([drive.mag, drive.acc, drive.gyr, drive.t, drive.speed_mps])
+    """(N, 11) array in :data:`CSV_COLUMNS` order, plus the :data:`GNSS_COLUMNS` (NaN between fixes) with GNSS."""
+    table = np.column_stack([drive.mag, drive.acc, drive.gyr, drive.t, drive.speed_mps])
+    g = drive.gnss
+    if g is None:
+        return table
+    extra = np.full((len(drive), len(GNSS_COLUMNS)), np.nan)
+    k = np.clip(np.rint(g.t * drive.rate_hz).astype(np.int64), 0, len(drive) - 1)
+    extra[k] = np.column_stack([g.latitude_deg, g.longitude_deg, g.course_deg, g.speed_mps])
+    return np.column_stack([table, extra])
 
 
 def truth_table(drive: SimulatedDrive) -> np.ndarray:
@@ -105,6 +115,13 @@ def register(app: typer.Typer) -> None:
                 "0 = no speed frames. Default 10 = 20 Hz at 200 Hz."
             ),
         ] = 10,
+        gnss: Annotated[
+            float | None,
+            typer.Option(
+                "--gnss",
+                help="GNSS receiver fix rate, Hz (1-10; 0 = none; default: the scenario's, 5 Hz for mounting-error).",
+            ),
+        ] = None,
         truth: Annotated[Path | None, typer.Option(help="Also write the truth (heading, tilt, ...) as CSV.")] = None,
         force: Annotated[bool, typer.Option("--force", help="Overwrite existing output files.")] = False,
         json_out: Annotated[bool, typer.Option("--json", help="Print a JSON summary on stdout.")] = False,
@@ -127,11 +144,14 @@ def register(app: typer.Typer) -> None:
                 raise InputError(f"{path} already exists; refusing to overwrite it (use --force)")
         speed = SpeedMapping() if speed_divider > 0 else None  # the profile's default speed frame
         settings = CanSettings(interface="virtual", channel="headingkit-sim", profile=profile, speed=speed)
-        drive = simulate(scenario, duration_s=duration, rate_hz=rate, seed=seed, errors_seed=errors_seed)
+        drive = simulate(
+            scenario, duration_s=duration, rate_hz=rate, seed=seed, errors_seed=errors_seed, gnss_rate_hz=gnss
+        )
+        columns = CSV_COLUMNS + (GNSS_COLUMNS if drive.gnss is not None else ())
         written: dict[str, int] = {}
         for path in out:
             if path.suffix.lower() == ".csv":
-                _write_csv_atomic(path, CSV_COLUMNS, sensor_table(drive), overwrite=force)
+                _write_csv_atomic(path, columns, sensor_table(drive), overwrite=force)
                 written[str(path)] = len(drive)
             else:
                 frames = drive_frames(drive, settings, mag_divider=mag_divider, speed_divider=speed_divider)
@@ -146,6 +166,7 @@ def register(app: typer.Typer) -> None:
             "samples": len(drive),
             "profile": profile,
             "speed_frames": "none" if settings.speed is None else settings.speed.message,
+            "gnss_fixes": 0 if drive.gnss is None else len(drive.gnss),
             "field_strength_ut": drive.field.field_strength_ut,
             "declination_deg": drive.field.declination_deg,
             "events": [e.as_dict() for e in drive.events],

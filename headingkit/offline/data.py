@@ -23,9 +23,10 @@ from headingkit.canbus.logfiles import LOG_SUFFIXES
 from headingkit.config import VehicleConfig
 from headingkit.conventions import FloatArray
 from headingkit.errors import InputError, RecordingError, SourceError
+from headingkit.gnss import GnssFixes
 from headingkit.recording import Table, read_tables
 
-__all__ = ["Attitude", "DriveData", "load_drive"]
+__all__ = ["Attitude", "DriveData", "gnss_fixes", "load_drive"]
 
 MCAP_SUFFIX = ".mcap"
 
@@ -66,6 +67,7 @@ class DriveData:
         at_rest: (N,) the EKF's at-rest flag when logged, else None.
         paths: the files read. kind: ``"mcap"`` or ``"can"``.
         notes: what a person should know about the reading (salvaged files, skipped frames).
+        gnss: the GNSS fixes (``/gnss``, or decoded from a CAN log's GNSS frames), or None without a receiver.
     """
 
     t: FloatArray
@@ -79,6 +81,7 @@ class DriveData:
     paths: tuple[Path, ...] = ()
     kind: str = "mcap"
     notes: list[str] = field(default_factory=list)
+    gnss: GnssFixes | None = None
 
     def __len__(self) -> int:
         return int(self.t.size)
@@ -108,7 +111,16 @@ class DriveData:
             speed_mps=None if self.speed_mps is None else self.speed_mps[mask],
             at_rest=None if self.at_rest is None else self.at_rest[mask],
             notes=list(self.notes),
+            gnss=self._gnss_within(mask),
         )
+
+    def _gnss_within(self, mask: np.ndarray) -> GnssFixes | None:
+        """The fixes inside the time span of the selected samples (a selection keeps the receiver's fixes of the
+        stretches it keeps: each fix belongs to the sample at or after it)."""
+        if self.gnss is None or not len(self.gnss) or not np.any(mask):
+            return None if self.gnss is None else GnssFixes.empty()
+        k = np.minimum(np.searchsorted(self.t, self.gnss.t, side="left"), self.t.size - 1)
+        return self.gnss.select(np.asarray(mask, dtype=bool)[k] & (self.gnss.t <= self.t[-1]))
 
 
 def _classify(paths: Sequence[Path]) -> str:
@@ -161,7 +173,7 @@ def _read_mcap(files: list[Path]) -> DriveData:
     salvaged: list[str] = []
     try:
         tables = read_tables(
-            files, ["/imu/raw", "/heading", "/truth/pose"], on_salvage=lambda rep: salvaged.append(rep.note())
+            files, ["/imu/raw", "/heading", "/truth/pose", "/gnss"], on_salvage=lambda rep: salvaged.append(rep.note())
         )
     except RecordingError as err:
         raise SourceError(f"cannot read {', '.join(map(str, files))}: {err}") from err
@@ -191,6 +203,21 @@ def _read_mcap(files: list[Path]) -> DriveData:
         paths=tuple(files),
         kind="mcap",
         notes=salvaged,
+        gnss=gnss_fixes(tables["/gnss"]) if len(tables["/gnss"]) else None,
+    )
+
+
+def gnss_fixes(table: Table) -> GnssFixes:
+    """The fixes of a ``/gnss`` table (one per log time: overlapping files' repeats dropped)."""
+    keep = np.ones(len(table), dtype=bool)
+    keep[1:] = np.diff(table.t_ns) > 0
+    rows = table.rows[keep]
+    return GnssFixes(
+        table.t_ns[keep] / 1e9,
+        np.radians(np.asarray(rows["course_deg"], dtype=float)),
+        np.asarray(rows["speed_mps"], dtype=float),
+        np.asarray(rows["latitude_deg"], dtype=float),
+        np.asarray(rows["longitude_deg"], dtype=float),
     )
 
 
@@ -246,6 +273,9 @@ def _read_can(files: list[Path], config: VehicleConfig) -> DriveData:
     acc = np.array([s.acc for s in samples], dtype=float)[order]
     mag = np.array([s.mag for s in samples], dtype=float)[order]
     speed = np.fromiter((getattr(s, "speed_mps", np.nan) for s in samples), float, len(samples))[order]
+    fixes = decoder.take_gnss()
+    if len(fixes):
+        fixes = fixes.select(np.argsort(fixes.t, kind="stable"))
     return DriveData(
         t=t[order],
         gyr=gyr,
@@ -255,4 +285,5 @@ def _read_can(files: list[Path], config: VehicleConfig) -> DriveData:
         paths=tuple(files),
         kind="can",
         notes=notes,
+        gnss=fixes if len(fixes) else None,
     )

@@ -36,7 +36,7 @@ from headingkit.canbus import ImuDecoder, frames_to_columns, read_log
 from headingkit.config import VehicleConfig
 from headingkit.conventions import wrap_180
 from headingkit.errors import InputError, RecordingError
-from headingkit.offline.data import _classify
+from headingkit.offline.data import _classify, gnss_fixes
 from headingkit.offline.replay_files import (
     COPIED_TOPICS,
     FileSide,
@@ -271,10 +271,12 @@ def _replay_mcap(
         n = w.t_ns.shape[0]
         t = w.t_ns / 1e9
         h = np.empty(n)
+        fixes = gnss_fixes(w.gnss) if w.gnss is not None else None
         for a in range(0, n, block_samples):
             b = min(n, a + block_samples)
             sp = w.speed_mps[a:b]
-            out = pipeline.process(t[a:b], w.gyr[a:b], w.acc[a:b], w.mag[a:b], None if np.isnan(sp).all() else sp)
+            out = pipeline.process(t[a:b], w.gyr[a:b], w.acc[a:b], w.mag[a:b], None if np.isnan(sp).all() else sp,
+                                   fixes if a == 0 else None)  # fmt: skip
             h[a:b] = out.heading.heading_deg
             t0 = timer.add("pipeline", t0)
             side.write(calls.take(), int(w.t_ns[b - 1]))
@@ -338,7 +340,7 @@ def _replay_can(
                 result.copied += len(frames)
                 frames = []
                 t0 = timer.add("read+copy", t0)
-                out = pipeline.process_samples(samples)
+                out = pipeline.process_samples(samples, decoder.take_gnss())
                 if out is not None:
                     t_all.extend(out.t.tolist())
                 result.samples += len(samples)
@@ -353,7 +355,7 @@ def _replay_can(
             progress((i + 1) / len(files))
     if samples:
         t0 = time.perf_counter()
-        out = pipeline.process_samples(samples)
+        out = pipeline.process_samples(samples, decoder.take_gnss())
         if out is not None:
             t_all.extend(out.t.tolist())
         result.samples += len(samples)

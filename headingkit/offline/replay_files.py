@@ -62,7 +62,7 @@ __all__ = [
     "usable_cores",
 ]
 
-COPIED_TOPICS = ("/imu/raw", "/can/rx", "/truth/pose", "/truth/sensor")
+COPIED_TOPICS = ("/imu/raw", "/can/rx", "/truth/pose", "/truth/sensor", "/truth/gnss")
 """Raw topics copied unchanged (``/imu/raw`` one message per sample time where input files overlap: the samples the
 pipeline ran on). The pipeline's own ``/imu/raw`` writes are dropped (:class:`RecorderCalls` ``skip_topics``)."""
 
@@ -139,7 +139,7 @@ class WindowSamples:
     ``t_ns`` (N,) int64 log times; ``gyr``, ``acc`` (N, 3) rad/s, m/s²; ``mag`` (N, 3) raw field (sensor frame);
     ``speed_mps`` (N,) NaN where unknown; ``old_heading_deg`` the logged ``/heading`` and ``true_heading_deg`` the
     logged ``/truth/pose`` at the same times (NaN where absent); ``start_ns``/``span_ns`` the whole drive's log-time
-    range (for progress).
+    range (for progress); ``gnss`` the window's logged ``/gnss`` fixes (re-judged and re-recorded by the pipeline).
     """
 
     t_ns: np.ndarray
@@ -151,6 +151,7 @@ class WindowSamples:
     true_heading_deg: np.ndarray
     start_ns: int
     span_ns: int
+    gnss: Table | None = None
 
 
 @dataclass(slots=True)
@@ -268,7 +269,7 @@ class ReplayFiles:
         try:
             tables = read_tables(
                 self.files,
-                ["/heading", *COPIED_TOPICS],
+                ["/heading", "/gnss", *COPIED_TOPICS],
                 *bounds,
                 on_salvage=lambda report: self._notes.setdefault(report.note()),
             )
@@ -295,6 +296,7 @@ class ReplayFiles:
             true_heading_deg=tables["/truth/pose"].at("heading_deg", t_ns),
             start_ns=self._start,
             span_ns=self._span,
+            gnss=tables["/gnss"] if len(tables["/gnss"]) else None,
         )
         tables["/imu/raw"] = Table(imu.topic, t_ns, rows)  # copied as the samples the pipeline ran on
         copied = [tables[topic] for topic in COPIED_TOPICS if len(tables[topic])]

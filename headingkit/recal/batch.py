@@ -23,6 +23,8 @@ from headingkit.fusion.filter import HeadingFilter
 from headingkit.fusion.result import HeadingResult
 from headingkit.fusion.settings import FusionSettings
 from headingkit.fusion.wmm import EarthField
+from headingkit.gnss import GnssCourse, GnssFixes, GnssSettings
+from headingkit.recal.course import CourseFeed
 from headingkit.recal.events import CalibrationEvent, RecalState
 from headingkit.recal.recalibrator import STATES, Recalibrator
 from headingkit.recal.refit import Fitter
@@ -49,6 +51,7 @@ class RecalRun:
         calibration: the live calibration at the end.
         recalibrator: the recalibrator, state included (e.g. to continue).
         filter: the heading filter, state included.
+        course: the block's GNSS fixes with their σ and whether each was a heading reference (empty without GNSS).
     """
 
     heading: HeadingResult
@@ -60,6 +63,7 @@ class RecalRun:
     calibration: CalibrationLike | None = None
     recalibrator: Recalibrator | None = None
     filter: HeadingFilter | None = None
+    course: GnssCourse = field(default_factory=GnssCourse.empty)
 
     def states(self) -> list[RecalState]:
         """Live states, one per sample."""
@@ -99,6 +103,10 @@ def run_with_recalibration(
     speed_mps: ArrayLike | None = None,
     marks: Sequence[int] = (),
     on_mark: Callable[[int, Recalibrator], None] | None = None,
+    gnss: GnssFixes | None = None,
+    gnss_settings: GnssSettings | None = None,
+    declination_rad: float = 0.0,
+    previous_fix: tuple[float, float] | None = None,
 ) -> RecalRun:
     """Run fusion + recalibration over a drive; arrays (N,) / (N, 3) body FRD, ``mag`` raw (µT).
 
@@ -117,6 +125,11 @@ def run_with_recalibration(
         marks, on_mark: ``on_mark(k, recalibrator)`` is called for each sample index k in ``marks`` (increasing)
             just before the recalibrator sees sample k — its state is then exactly the live state after sample
             k − 1 (e.g. to record the monitor's statistics at whole seconds without splitting the run).
+        gnss: GNSS fixes (true course) at or before the last sample, or None: each usable course reaches the
+            recalibrator at the first sample at or after its time (:class:`headingkit.recal.course.CourseFeed`).
+        gnss_settings: when a course is a heading reference (:class:`headingkit.gnss.GnssSettings`).
+        declination_rad: true − magnetic north, rad (the EKF's attitude is magnetic).
+        previous_fix: ``(t, course_rad)`` of the last fix before ``gnss`` (continuing a stream), or None.
     """
     t_arr = np.asarray(t, dtype=float)
     t_list = t_arr.tolist()  # the same times as Python floats (float(t_arr[k]) without numpy's scalar overhead)
@@ -136,6 +149,9 @@ def run_with_recalibration(
     swaps: list[tuple[float, CalibrationLike]] = []
     pieces: list[HeadingResult] = []
     force = recal.forcing  # the hint for the first sample: whatever the recalibrator's state implies
+    feed = None
+    if gnss is not None and len(gnss):
+        feed = CourseFeed(gnss, t_arr, g[:, 2], gnss_settings or GnssSettings(), declination_rad, previous_fix)
     pending_marks = [int(k) for k in marks if 0 <= int(k) < n]
     mark_i = 0
     i = 0
@@ -166,6 +182,8 @@ def run_with_recalibration(
                 k += quiet
                 if k >= until:
                     continue
+            if feed is not None and feed.next_sample <= k:
+                feed.feed_until(k, recal, res, i, m)
             ok = not acc_rejected[k - i]
             u = recal.step(t_list[k], m[k], a[k], dynamics_ok=ok, quat_nb=quat[k - i])
             state_code[k] = STATE_CODES[u.state]
@@ -181,6 +199,8 @@ def run_with_recalibration(
                     swaps.append((t_list[k], u.calibration))
                 break
             k += 1
+        if feed is not None:
+            feed.feed_until(stop - 1, recal, res, i, m)
         forced[i:stop] = force  # every sample of [i, stop) ran with this hint
         if stop < j:  # the recalibrator changed its output at stop − 1: redo the filter up to there only
             filt.state = snapshot
@@ -194,4 +214,5 @@ def run_with_recalibration(
         force = new_force
         i = stop
     heading = HeadingResult.concatenate(pieces)
-    return RecalRun(heading, state_code, forced, coverage, events, swaps, recal.calibration, recal, filt)
+    course = feed.result() if feed is not None else GnssCourse.empty()
+    return RecalRun(heading, state_code, forced, coverage, events, swaps, recal.calibration, recal, filt, course)

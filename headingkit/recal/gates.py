@@ -12,7 +12,9 @@ A candidate is accepted only if, in this order:
 5. ``dip_implausible`` — median dip of the fit samples under the candidate within ``max_dip_error_deg`` of the WMM
    dip (or the incumbent's reference dip);
 6. ``parameter_change_too_large`` — ‖Δb‖/H, ‖S_new S_old⁻¹ − I‖_F and the angle of ``R_new R_oldᵀ`` bounded;
-7. ``insufficient_validation`` / ``no_improvement`` — on held-back recent samples its score beats the incumbent's by
+7. ``course_disagrees`` — where there is GNSS course, the candidate's heading agrees with it as well as the
+   incumbent's did while trusted, within ``max_course_offset_deg`` (:mod:`headingkit.recal.course`);
+8. ``insufficient_validation`` / ``no_improvement`` — on held-back recent samples its score beats the incumbent's by
    ``improvement_margin`` (score: :func:`headingkit.recal.residual.score`).
 """
 
@@ -25,6 +27,7 @@ from typing import Any
 import numpy as np
 
 from headingkit.recal.buffer import BufferData
+from headingkit.recal.course import CourseCheck
 from headingkit.recal.residual import CalibrationLike, dip_angle, score
 from headingkit.recal.settings import RecalSettings
 
@@ -46,6 +49,7 @@ class GateContext:
         wmm_field_strength: WMM intensity in the calibration's unit (µT), or None.
         wmm_dip_rad: WMM dip, rad, or None.
         sphere_coverage / ring_coverage: of the buffer the candidate was fitted on, 0..1.
+        course: GNSS course references since the trigger and the incumbent's baseline, or None (no GNSS).
     """
 
     sigma_norm: float
@@ -55,6 +59,7 @@ class GateContext:
     wmm_dip_rad: float | None
     sphere_coverage: float
     ring_coverage: float
+    course: CourseCheck | None = None
 
 
 @dataclass(frozen=True, slots=True)
@@ -160,6 +165,14 @@ def evaluate_candidate(
         or change["rotation_change_deg"] > settings.max_rotation_change_deg
     ):
         return GateResult(False, "parameter_change_too_large", m)
+
+    if context.course is not None:
+        agrees, course_metrics = context.course.judge(
+            candidate, settings.max_course_offset_deg, settings.min_course_refs
+        )
+        m.update(course_metrics)
+        if not agrees:
+            return GateResult(False, "course_disagrees", m)
 
     if len(validation) < MIN_VALIDATION_SAMPLES:
         return GateResult(False, "insufficient_validation", m)

@@ -34,6 +34,7 @@ from headingkit.conventions import quat_to_matrix
 from headingkit.errors import CalibrationError
 from headingkit.fusion.wmm import EarthField
 from headingkit.recal.buffer import BufferData, CoverageBuffer
+from headingkit.recal.course import CourseBook, CourseReference
 from headingkit.recal.events import CalibrationEvent, EventKind, RecalState, calibration_params
 from headingkit.recal.gates import GateContext, evaluate_candidate
 from headingkit.recal.monitor import DriftMonitor, MonitorSample
@@ -143,6 +144,7 @@ class Recalibrator:
         self.coverage: float | None = None
         self.persist_errors: list[str] = []
         self._heading_holdoff: float | None = None
+        self.course = CourseBook(self.settings.course_capacity, self.settings.min_course_refs)
 
     def copy(self) -> Recalibrator:
         """Independent deep copy of the whole state."""
@@ -195,6 +197,7 @@ class Recalibrator:
             wmm_dip_rad=ef.dip_rad if ef is not None else None,
             sphere_coverage=self.buffer.sphere_coverage(),
             ring_coverage=self.buffer.ring_coverage(),
+            course=self.course.check(),
         )
 
     def _coverage_progress(self) -> float:
@@ -256,6 +259,18 @@ class Recalibrator:
         changed = self.calibration is not before
         return RecalUpdate(self.calibration, changed, tuple(events), self.state, self.forcing, self.coverage, sample)
 
+    def add_course_reference(self, ref: CourseReference) -> None:
+        """A GNSS fix whose course is a heading reference (see :mod:`headingkit.recal.course`).
+
+        Kept as a *trusted* reference while the incumbent is trusted (``ok`` with nothing forced, or on probation),
+        as a reference *since the trigger* while collecting; ignored otherwise. Changes no output of :meth:`step`.
+        """
+        if not self.settings.enabled:
+            return
+        trusted = (self.state == RecalState.OK and not self.forcing) or self.state == RecalState.ACCEPTED
+        collecting = self.state in (RecalState.COLLECTING, RecalState.CANDIDATE)
+        self.course.add(ref, trusted=trusted, collecting=collecting)
+
     def quiet_samples(self, t: np.ndarray) -> int:
         """How many leading samples of ``t`` (s) :meth:`step` would pass over without any effect.
 
@@ -296,6 +311,7 @@ class Recalibrator:
     def _trigger(self, t: float, sample: MonitorSample, events: list[CalibrationEvent]) -> None:
         self._set_state(RecalState.COLLECTING, t)
         self.buffer.clear()
+        self.course.trigger(self.calibration, t, self.settings.level_window_s + self.settings.persist_s)
         self._t_next_fit = t + self.settings.min_collect_s
         self._t_below = None
         self.coverage = 0.0
@@ -426,6 +442,7 @@ class Recalibrator:
         new_monitor = DriftMonitor(cand, self.settings, dip_ref_rad=dip_ref, sigma_dip_rad=self.monitor.sigma_dip_rad)
         new_monitor.inherit_dip_spread(self.monitor)
         self.monitor = new_monitor
+        self.course.new_incumbent()
         self._hold_heading(t)
         self._set_state(RecalState.ACCEPTED, t)
         self._probation = _Probation(t_start=t)
@@ -497,6 +514,7 @@ class Recalibrator:
         self.previous = rejected
         self.monitor = self._previous_monitor or DriftMonitor(prev, self.settings)
         self.monitor.reset_detector()
+        self.course.new_incumbent()
         self._hold_heading(t)
         self._previous_monitor = None
         self._probation = None

@@ -77,6 +77,12 @@ class RecalSettings:
         max_hard_iron_change: ‖Δ hard iron‖ / H (default 2.0).
         max_soft_iron_change: ‖S_new S_old⁻¹ − I‖_F (default 0.35).
         max_rotation_change_deg: angle of R_new R_oldᵀ, deg (default 10.0).
+        max_course_offset_deg: where the vehicle has GNSS course (``[can.gnss]``), the candidate's heading must agree
+            with the course as well as the incumbent's did while trusted, within this, deg (default 2.0; see
+            :mod:`headingkit.recal.course`).
+        min_course_refs: course references since the trigger needed to judge that (default 20; fewer: no
+            course gate).
+        course_capacity: course references kept (per list: trusted, since the trigger), newest first (default 2000).
     Probation / rollback:
         probation_s: after an accept the new calibration is watched this long, s (default 60.0).
         rollback_margin: roll back when the new score over the probation window (or up to the moment the detector
@@ -125,6 +131,9 @@ class RecalSettings:
     max_hard_iron_change: float = 2.0
     max_soft_iron_change: float = 0.35
     max_rotation_change_deg: float = 10.0
+    max_course_offset_deg: float = 2.0
+    min_course_refs: int = 20
+    course_capacity: int = 2000
     probation_s: float = 60.0
     rollback_margin: float = 0.0
 
@@ -175,5 +184,8 @@ class RecalSettings:
         check("max_hard_iron_change", 0.0, 100.0, lo_open=True)
         check("max_soft_iron_change", 0.0, 10.0, lo_open=True)
         check("max_rotation_change_deg", 0.0, 180.0, lo_open=True)
+        check("max_course_offset_deg", 0.0, 180.0, lo_open=True)
+        check("min_course_refs", 3, 1_000_000)
+        check("course_capacity", 10, 10_000_000)
         check("probation_s", 0.0, 86_400.0)
         check("rollback_margin", 0.0, 10.0)
