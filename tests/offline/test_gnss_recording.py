@@ -11,6 +11,7 @@ from headingkit.calibration import Calibration
 from headingkit.config import load_config
 from headingkit.offline import load_drive, replay
 from headingkit.recording import read_messages, read_tables
+from headingkit.recording.conformance import check
 
 REPO = Path(__file__).resolve().parents[2]
 
@@ -45,6 +46,9 @@ def test_run_records_gnss_location_and_truth(gnss_log) -> None:  # type: ignore[
     fixes = [m for m in read_messages(files, ["/location"])]
     assert len(fixes) == len(g)
     assert fixes[0].data["latitude"] == pytest.approx(52.52, abs=1e-3)  # Berlin, the simulated van's [location]
+    for path in files:  # the GNSS topics keep the file in log-time order
+        report = check(path)
+        assert not report.errors and not report.warnings, (report.errors, report.warnings)
 
 
 def test_offline_drive_has_the_fixes(gnss_log) -> None:  # type: ignore[no-untyped-def]
