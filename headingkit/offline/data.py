@@ -65,7 +65,8 @@ class DriveData:
         speed_mps: (N,) forward speed, m/s: the wheel speed recorded on ``/imu/raw`` (NaN where unknown), else the
             ``/truth/pose`` speed, else None.
         at_rest: (N,) the EKF's at-rest flag when logged, else None.
-        paths: the files read. kind: ``"mcap"`` or ``"can"``.
+        paths: the files read. kind: ``"mcap"`` or ``"can"``; ``"pooled"`` for samples pooled from many logs
+            (:mod:`headingkit.offline.fleet`), which are not contiguous in time.
         notes: what a person should know about the reading (salvaged files, skipped frames).
         gnss: the GNSS fixes (``/gnss``, or decoded from a CAN log's GNSS frames), or None without a receiver.
     """

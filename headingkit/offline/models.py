@@ -3,5 +3,6 @@ the fits."""
 
 from headingkit.calibration.result import FIT_MODELS
 
-OFFLINE_MODELS = (*FIT_MODELS, "earth")
-"""Models ``headingkit recalibrate --model`` accepts: the calibration stage's, plus the earth-frame field fit."""
+OFFLINE_MODELS = (*FIT_MODELS, "earth", "hard-iron")
+"""Models ``headingkit recalibrate --model`` accepts: the calibration stage's, the earth-frame field fit, and the
+hard-iron update of the current calibration (its soft iron and alignment kept)."""

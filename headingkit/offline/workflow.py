@@ -10,6 +10,10 @@ Model choice (``model="auto"``):
 * otherwise :func:`headingkit.calibration.fit` ``auto`` with the accelerometer (or the logged attitude's gravity
   direction), WMM field strength and dip: ``ground`` for a yaw-only drive, a sphere model for tilted data.
 
+``hard-iron`` (asked for by name): the current calibration with only its hard iron refitted, its soft iron and
+alignment kept — the online recalibration's ring update; well determined from a ring of headings, and right when
+the iron near the sensor changed (a toolbox, a new load) but the sensor and its mounting did not.
+
 The gravity direction handed to the ground model comes, in order of preference, from the reference attitude, the
 logged EKF attitude, or the accelerometer (centripetal and longitudinal acceleration removed when speed is logged).
 """
@@ -24,7 +28,7 @@ from typing import Any
 import numpy as np
 
 from headingkit.calibration import Calibration, FitSettings, fit
-from headingkit.calibration.coverage import spread
+from headingkit.calibration.coverage import coverage, spread
 from headingkit.calibration.sampling import tilt_heading_deg
 from headingkit.config import VehicleConfig
 from headingkit.conventions import STANDARD_GRAVITY, FloatArray, quat_from_euler, quat_to_matrix, wrap_180
@@ -33,7 +37,9 @@ from headingkit.fusion.wmm import EarthField
 from headingkit.offline.data import Attitude, DriveData
 from headingkit.offline.earth import azimuth_coverage, body_field, fit_earth
 from headingkit.offline.models import OFFLINE_MODELS
+from headingkit.recal.buffer import BufferData
 from headingkit.recal.persist import persist_calibration
+from headingkit.recal.refit import fit_hard_iron_update
 from headingkit.vehicle import data_decimal_year, vehicle_earth_field
 
 __all__ = ["OFFLINE_MODELS", "RecalibrationResult", "recalibrate", "write_calibration"]
@@ -137,16 +143,34 @@ MIN_TURN_DEG = 270.0
 """A ground vehicle (tilt ≤ 15°) must turn through at least this much heading range (¾ of the compass)."""
 
 
-def _check_turns(t: FloatArray, gyr: FloatArray, acc: FloatArray, model: str) -> None:
+HEADING_SECTOR_DEG = 10.0
+"""Sector width of the heading coverage of pooled samples (which are not contiguous in time), deg."""
+
+
+def _heading_range_deg(drive: DriveData, gyr: FloatArray) -> float:
+    """How far the vehicle turned, deg: the range of the gyro-integrated yaw of a contiguous drive; for pooled
+    samples (many logs, not contiguous in time) the heading sectors of their attitude that hold a sample."""
+    if drive.kind == "pooled":
+        att = drive.truth if _has(drive.truth, heading=True) else drive.attitude
+        if att is None:
+            return 0.0
+        h = att.true_heading_deg[np.isfinite(att.true_heading_deg)]
+        sectors = np.unique(np.floor(np.mod(h, 360.0) / HEADING_SECTOR_DEG).astype(int))
+        return float(sectors.size * HEADING_SECTOR_DEG)
+    t = drive.t
+    dt = np.diff(t, prepend=t[0])
+    yaw = np.degrees(np.cumsum(gyr[:, 2] * np.clip(dt, 0.0, 1.0)))
+    return float(yaw.max() - yaw.min())
+
+
+def _check_turns(drive: DriveData, gyr: FloatArray, acc: FloatArray, model: str) -> None:
     """Refuse early, with the reason a person can act on, when a ground vehicle did not turn enough."""
-    if model in ("offset", "diag", "full") or t.size < 2:
+    if model in ("offset", "diag", "full") or drive.t.size < 2:
         return
     tilt = np.degrees(np.arctan2(np.hypot(acc[:, 0], acc[:, 1]), -acc[:, 2]))
     if np.percentile(np.abs(tilt), 95) > 15.0:
         return  # tumbled / tilted data: the fit's own coverage gates apply
-    dt = np.diff(t, prepend=t[0])
-    yaw = np.degrees(np.cumsum(gyr[:, 2] * np.clip(dt, 0.0, 1.0)))
-    turned = float(yaw.max() - yaw.min())
+    turned = _heading_range_deg(drive, gyr)
     if turned < MIN_TURN_DEG:
         raise CalibrationError(
             "insufficient_coverage",
@@ -216,8 +240,12 @@ def recalibrate(
     earth = vehicle_earth_field(config, decimal_year=data_decimal_year(float(drive.t[0])))
     grav, gravity_source, att_used = _gravity(drive, acc, gyr)
     reference = drive.truth if _has(drive.truth, heading=True) else None
-    _check_turns(drive.t, gyr, acc, model)
-    cal, chosen, why = _fit(drive, mag, grav, model, earth, reference, settings, warnings)
+    _check_turns(drive, gyr, acc, model)
+    if model == "hard-iron":
+        cal = _fit_hard_iron(drive.t, mag, grav, current, earth)
+        chosen, why = model, cal.reason
+    else:
+        cal, chosen, why = _fit(drive, mag, grav, model, earth, reference, settings, warnings)
     warnings.extend(cal.warnings)
     # attitude for heading comparisons: the one used for gravity, else tilt from the accelerometer
     if att_used is not None:
@@ -242,7 +270,7 @@ def recalibrate(
     return RecalibrationResult(
         calibration=cal,
         current=current,
-        model="earth" if chosen == "earth" else cal.model,
+        model=chosen if chosen in ("earth", "hard-iron") else cal.model,
         reason=why,
         selection=selection or f"{len(drive)} samples",
         n_samples=len(mag),
@@ -322,6 +350,31 @@ def _fit(
             "a reference attitude, or correct it with the mounting yaw"
         )
     return cal, chosen, cal.reason
+
+
+def _fit_hard_iron(
+    t: FloatArray, mag: FloatArray, grav: FloatArray, current: Calibration | None, earth: EarthField | None
+) -> Calibration:
+    """The ``hard-iron`` model: the current calibration with only its hard iron refitted (the online
+    recalibration's ring update, :func:`headingkit.recal.refit.fit_hard_iron_update`), against the WMM field
+    strength and dip when the location is known (else the current calibration's)."""
+    if current is None:
+        raise CalibrationError(
+            "missing_reference", "the hard-iron model updates the current calibration, and there is none"
+        )
+    dip_deg = earth.dip_deg if earth is not None else current.dip_deg
+    updated = fit_hard_iron_update(
+        BufferData(t, mag, grav, np.ones(len(t), dtype=bool)),
+        current,
+        field_strength=earth.field_strength_ut if earth is not None else None,
+        dip_rad=None if dip_deg is None else float(np.radians(dip_deg)),
+    )
+    assert isinstance(updated, Calibration)  # fit_hard_iron_update returns the incumbent's own type
+    return dataclasses.replace(
+        updated,
+        coverage=coverage(updated.apply(mag)),
+        reason="hard-iron update of the current calibration (soft iron and alignment kept)",
+    )
 
 
 def _fit_earth_frame(
