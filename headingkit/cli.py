@@ -17,7 +17,7 @@ from headingkit import __version__
 from headingkit.errors import HeadingkitError
 
 #: Command modules under ``headingkit.commands``, each with ``register(app: typer.Typer) -> None``.
-COMMAND_MODULES: tuple[str, ...] = ("calibrate", "config", "logs", "recalibrate", "replay", "run", "simulate")
+COMMAND_MODULES: tuple[str, ...] = ("calibrate", "config", "fleet", "logs", "recalibrate", "replay", "run", "simulate")
 
 app = typer.Typer(
     name="headingkit",

@@ -26,10 +26,10 @@ class FleetSettings:
             :data:`headingkit.offline.attitude.ATTITUDE_SOURCES`; ``"truth"`` (``/truth/pose``) only when asked.
         model: fit model, one of :data:`FLEET_MODELS` (default ``"auto"``).
         since_ns: logs that end before this UNIX time (ns) are skipped unread; ``None`` (default): all.
-        pool_rate_hz: samples per second of data a log offers to its pool, Hz (default 2).
+        pool_rate_hz: samples per second of data a log offers to its pool, Hz (default 5).
         direction_bands: equal-area bands of the pool's direction grid (default 6).
         ring_sectors: azimuth sectors of the pool's direction grid (default 36, 10° each).
-        bin_capacity: samples kept per direction bin, per log and per vehicle (default 32), so a log's pool and a
+        bin_capacity: samples kept per direction bin, per log and per vehicle (default 64), so a log's pool and a
             vehicle's pooled fit input hold at most ``direction_bands × ring_sectors × bin_capacity`` samples.
         residual_bin_s: length of the windows the residual statistics of a log are kept in, s (default 10).
         drift_threshold: residual level (RMS of ‖h‖/H − 1, fraction of H) above which a log counts as drifted
@@ -42,10 +42,10 @@ class FleetSettings:
     attitude: str | None = None
     model: str = "auto"
     since_ns: int | None = None
-    pool_rate_hz: float = 2.0
+    pool_rate_hz: float = 5.0
     direction_bands: int = 6
     ring_sectors: int = 36
-    bin_capacity: int = 32
+    bin_capacity: int = 64
     residual_bin_s: float = 10.0
     drift_threshold: float = 0.02
     drift_sigmas: float = 4.0
