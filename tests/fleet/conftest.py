@@ -11,56 +11,13 @@ The fleet is written once per session (≈ 10 s); the CLI runs over it are share
 
 from __future__ import annotations
 
-import contextlib
-import io
-import json
-import os
-from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
 
+import numpy as np
 import pytest
+from fleet_helpers import DURATION_S, LOGS_PER_VEHICLE, TRUNCATE_FRACTION, TRUNCATED, VEHICLES, Fleet, invoke
 
-from headingkit.offline.fleet.demo import DemoFleet, DemoVehicle, make_demo_fleet
-
-VEHICLES = (
-    DemoVehicle(name="van-a", errors_seed=0),
-    DemoVehicle(name="van-b", errors_seed=1, drift_from_log=3),
-    DemoVehicle(name="van-c", errors_seed=2),
-)
-LOGS_PER_VEHICLE = 6
-DURATION_S = (
-    120.0  # two minutes of ordinary driving per log: the three after the drift turn through 94 % of the compass
-)
-TRUNCATED = ("van-c", 2)
-TRUNCATE_FRACTION = 0.6
-
-
-@dataclass(frozen=True)
-class Fleet:
-    demo: DemoFleet
-    logs_dir: Path
-    truncated: Path
-    broken: Path
-
-
-class CliRun:
-    def __init__(self, code: int, out: str, err: str) -> None:
-        self.returncode, self.stdout, self.stderr = code, out, err
-
-
-def invoke(*args: str) -> CliRun:
-    """``headingkit ARGS`` in this process through the real error handler (usable from session fixtures)."""
-    from headingkit.cli import main
-
-    out, err = io.StringIO(), io.StringIO()
-    code = 0
-    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
-        try:
-            main(list(args))
-        except SystemExit as exc:
-            code = exc.code if isinstance(exc.code, int) else (0 if exc.code is None else 1)
-    return CliRun(code, out.getvalue(), err.getvalue())
+from headingkit.offline.fleet.demo import make_demo_fleet
 
 
 @pytest.fixture(scope="session")
@@ -71,12 +28,8 @@ def fleet(tmp_path_factory: pytest.TempPathFactory) -> Fleet:
     data = truncated.read_bytes()
     truncated.write_bytes(data[: int(len(data) * TRUNCATE_FRACTION)])
     broken = root / "logs" / "broken.mcap"
-    broken.write_bytes(os.urandom(4096))
+    broken.write_bytes(np.random.default_rng(0).bytes(4096))  # garbage, the same every run
     return Fleet(demo, root / "logs", truncated, broken)
-
-
-def read_summary(directory: Path) -> dict[str, Any]:
-    return json.loads((directory / "summary.json").read_text(encoding="utf-8"))
 
 
 @pytest.fixture(scope="session")

@@ -7,7 +7,7 @@ import shutil
 from pathlib import Path
 
 import pytest
-from conftest import Fleet, invoke, read_summary
+from fleet_helpers import Fleet, invoke, read_summary
 
 from headingkit.calibration import Calibration
 

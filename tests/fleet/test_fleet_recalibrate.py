@@ -10,7 +10,7 @@ from typing import Any
 
 import numpy as np
 import pytest
-from conftest import LOGS_PER_VEHICLE, Fleet, read_summary
+from fleet_helpers import LOGS_PER_VEHICLE, Fleet, read_summary
 
 from headingkit.calibration import Calibration
 from headingkit.config import load_config

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import fsspec
 import pytest
-from conftest import Fleet
+from fleet_helpers import Fleet
 
 from headingkit.errors import InputError, SourceError
 from headingkit.offline.fleet import FleetSettings, expand_sources, run_fleet, summarize_log
