@@ -27,10 +27,11 @@ from headingkit.calibration import Calibration
 from headingkit.config import VehicleConfig, load_config
 from headingkit.conventions import FloatArray
 from headingkit.errors import ConfigError
-from headingkit.pipeline import Pipeline, data_decimal_year
+from headingkit.pipeline import Pipeline
 from headingkit.recording import Recorder, RecordingSettings
 from headingkit.session import TruthWriter
 from headingkit.simulation import SensorErrors, SimulatedDrive, simulate, vehicle_errors
+from headingkit.vehicle import data_decimal_year
 
 __all__ = ["DemoFleet", "DemoVehicle", "make_demo_fleet", "record_drive"]
 
@@ -82,7 +83,7 @@ class DemoFleet:
 def ideal_calibration(errors: SensorErrors, field_strength_ut: float, *, created_utc: str) -> Calibration:
     """The calibration that exactly undoes ``errors`` (what a perfect commissioning calibration gives)."""
     return Calibration(
-        soft_iron=np.linalg.inv(errors.soft_iron),
+        soft_iron=np.asarray(np.linalg.inv(errors.soft_iron), dtype=float),
         hard_iron=errors.hard_iron,
         rotation=errors.misalignment.T,
         field_strength=field_strength_ut,

@@ -49,10 +49,6 @@ MODEL_PARAMETERS: dict[str, int] = {
 """Free parameters of each fitted model, for the information criterion."""
 
 
-_REASONS: dict[type, str] = {InputError: "no_samples", ConfigError: "vehicle_config"}
-"""Named reasons of the refusals that are not the calibration stage's own."""
-
-
 @dataclass(frozen=True, slots=True)
 class VehicleFit:
     """A vehicle's new calibration (or the named refusal) and what a person needs to judge it."""
@@ -163,15 +159,15 @@ def fit_vehicle(summary: VehicleSummary, audit: VehicleAudit, settings: FleetSet
     current = Calibration.from_toml(newest.calibrations[-1][1]) if newest.calibrations else None
     source = "/truth/pose" if s.attitude == "truth" else newest.attitude or "/heading"
     selection = f"{len(pool)} samples pooled from {pool.logs} logs" + (f" since {utc(since)}" if since else "")
-    base = {"vehicle": summary.vehicle, "since_ns": since, "logs": pool.logs, "samples": len(pool)}
+    outcome = VehicleFit(summary.vehicle, None, None, None, since, pool.logs, len(pool), "")
     try:
         if len(pool) == 0:
             raise InputError("no pooled samples" + (f" since the drift at {utc(since)}" if since else ""))
         res, why = _fit(pooled_drive(pool, source), _vehicle_config(summary), current, s.model, selection)
     except (CalibrationError, InputError, ConfigError) as err:
-        reason = err.reason if isinstance(err, CalibrationError) else _REASONS[type(err)]
-        detail = err.detail if isinstance(err, CalibrationError) else str(err)
-        return VehicleFit(
-            calibration=None, result=None, refusal={"reason": reason, "message": detail}, choice="", **base
-        )
-    return VehicleFit(calibration=res.calibration, result=res.to_dict(), refusal=None, choice=why, **base)
+        if isinstance(err, CalibrationError):
+            refusal = {"reason": err.reason, "message": err.detail}
+        else:
+            refusal = {"reason": "no_samples" if isinstance(err, InputError) else "vehicle_config", "message": str(err)}
+        return dataclasses.replace(outcome, refusal=refusal)
+    return dataclasses.replace(outcome, calibration=res.calibration, result=res.to_dict(), choice=why)

@@ -133,8 +133,11 @@ def write_outputs(result: FleetResult, settings: FleetSettings, directory: Path,
 
 
 # ------------------------------------------------------------------------------------------------ plot
-def _dates(t_ns: list[int]) -> list[_dt.datetime]:
-    return [_dt.datetime.fromtimestamp(t / 1e9, _dt.UTC) for t in t_ns]
+def _dates(t_ns: list[int]) -> list[float]:
+    """Matplotlib date numbers (days) of UNIX times in ns."""
+    from matplotlib.dates import date2num
+
+    return [float(date2num(_dt.datetime.fromtimestamp(t / 1e9, _dt.UTC))) for t in t_ns]
 
 
 def plot_residual(report: VehicleReport, settings: FleetSettings, out: IO[bytes]) -> None:
@@ -202,6 +205,7 @@ def plot_residual(report: VehicleReport, settings: FleetSettings, out: IO[bytes]
             lw=2.5,
             label=f"new calibration on the pooled samples ({after:.2f} %)",
         )
+    ax.xaxis_date()
     ax.set_yscale("log")
     ax.set_ylabel("residual level: RMS of |h|/H − 1 [% of H]")
     ax.set_xlabel("log start (UTC)")

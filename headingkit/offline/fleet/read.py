@@ -24,9 +24,9 @@ from headingkit.offline.fleet.pool import SamplePool, log_hash, pool_samples
 from headingkit.offline.fleet.settings import FleetSettings
 from headingkit.offline.fleet.sources import local_file
 from headingkit.offline.fleet.summary import LogRecord, LogSummary, ResidualSeries
-from headingkit.pipeline import data_decimal_year, vehicle_earth_field
 from headingkit.recording import SalvageReport, open_recording, read_calibrations, read_messages
 from headingkit.recording.recorder import CONFIG_METADATA
+from headingkit.vehicle import data_decimal_year, vehicle_earth_field
 
 __all__ = ["stored_config", "summarize_log"]
 

@@ -2,12 +2,12 @@
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 from headingkit.errors import ConfigError
 from headingkit.offline.attitude import ATTITUDE_SOURCES
 from headingkit.offline.models import OFFLINE_MODELS
+from headingkit.ranges import check_range
 
 __all__ = ["FLEET_MODELS", "FleetSettings"]
 
@@ -56,27 +56,17 @@ class FleetSettings:
             raise ConfigError(f"fleet.attitude (={self.attitude!r}) must be one of {', '.join(ATTITUDE_SOURCES)}")
         if self.model not in FLEET_MODELS:
             raise ConfigError(f"fleet.model (={self.model!r}) must be one of {', '.join(FLEET_MODELS)}")
-        _check_range("pool_rate_hz", self.pool_rate_hz, 0.0, 1000.0, "(0, 1000]", open_low=True)
-        _check_range("direction_bands", self.direction_bands, 1, 90, "[1, 90]", integer=True)
-        _check_range("ring_sectors", self.ring_sectors, 4, 360, "[4, 360]", integer=True)
-        _check_range("bin_capacity", self.bin_capacity, 1, 10_000, "[1, 10000]", integer=True)
-        _check_range("residual_bin_s", self.residual_bin_s, 0.0, 86_400.0, "(0, 86400]", open_low=True)
-        _check_range("drift_threshold", self.drift_threshold, 0.0, 1.0, "(0, 1]", open_low=True)
-        _check_range("drift_sigmas", self.drift_sigmas, 0.0, 100.0, "(0, 100]", open_low=True)
-        _check_range("drift_persist_logs", self.drift_persist_logs, 1, 1000, "[1, 1000]", integer=True)
+        owner = "fleet"
+        check_range(owner, "pool_rate_hz", self.pool_rate_hz, 0.0, 1000.0, low_open=True)
+        check_range(owner, "direction_bands", self.direction_bands, 1, 90, integer=True)
+        check_range(owner, "ring_sectors", self.ring_sectors, 4, 360, integer=True)
+        check_range(owner, "bin_capacity", self.bin_capacity, 1, 10_000, integer=True)
+        check_range(owner, "residual_bin_s", self.residual_bin_s, 0.0, 86_400.0, low_open=True)
+        check_range(owner, "drift_threshold", self.drift_threshold, 0.0, 1.0, low_open=True)
+        check_range(owner, "drift_sigmas", self.drift_sigmas, 0.0, 100.0, low_open=True)
+        check_range(owner, "drift_persist_logs", self.drift_persist_logs, 1, 1000, integer=True)
 
     @property
     def n_bins(self) -> int:
         """Bins of the pool's direction grid."""
         return self.direction_bands * self.ring_sectors
-
-
-def _check_range(
-    name: str, value: object, low: float, high: float, allowed: str, *, open_low: bool = False, integer: bool = False
-) -> None:
-    number = int | float if not integer else int
-    if isinstance(value, bool) or not isinstance(value, number) or (isinstance(value, float) and math.isnan(value)):
-        kind = "an integer" if integer else "a number"
-        raise ConfigError(f"fleet.{name} (={value!r}) must be {kind} in {allowed}")
-    if value < low or value > high or (open_low and value == low):
-        raise ConfigError(f"fleet.{name} (={value!r}) must be in {allowed}")

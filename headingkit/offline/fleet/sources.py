@@ -74,7 +74,7 @@ def expand_sources(sources: Sequence[str | os.PathLike[str]]) -> list[str]:
         for url in _expand_one(os.fspath(source)):
             found[url] = None
     if not found:
-        raise InputError(f"no {LOG_SUFFIX} recordings in {', '.join(map(os.fspath, sources))}")
+        raise InputError(f"no {LOG_SUFFIX} recordings in {', '.join(os.fspath(s) for s in sources)}")
     return sorted(found)
 
 
