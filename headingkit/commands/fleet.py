@@ -15,8 +15,7 @@ from rich.table import Table
 
 from headingkit.commands._console import print_json, print_warning, stderr, stdout
 from headingkit.errors import ConfigError, InputError
-from headingkit.offline.attitude import ATTITUDE_SOURCES
-from headingkit.offline.models import OFFLINE_MODELS
+from headingkit.offline.models import ATTITUDE_SOURCES, OFFLINE_MODELS
 
 if TYPE_CHECKING:  # the fleet code is imported when a command runs, so `headingkit --help` starts fast
     from headingkit.config import VehicleConfig
@@ -109,19 +108,23 @@ def _run(sources: list[str], settings: FleetSettings, scheduler: str, workers: i
 
 
 def _print(result: FleetResult, out: Path) -> None:
-    table = Table(title=f"headingkit fleet: {len(result.sources)} logs, {len(result.vehicles)} vehicles")
-    for column in ("vehicle", "logs", "hours", "newest residual", "drift", "calibration age", "new calibration"):
-        table.add_column(column)
+    from headingkit.offline.fleet.summary import utc
+
+    table = Table(title=f"headingkit fleet: {len(result.sources)} logs, {len(result.vehicles)} vehicles", box=None)
+    for column in ("vehicle", "logs", "hours", "residual", "drift", "calibration age"):
+        table.add_column(column, no_wrap=True)
     for name, rep in sorted(result.vehicles.items()):
         a = rep.audit
-        level = f"{100 * a.levels[-1].level:.2f} % of H" if a.levels else "-"
-        drift = a.drift.state + (f" since {a.drift.since_source.rsplit('/', 1)[-1]}" if a.drift.since_source else "")
+        level = f"{100 * a.levels[-1].level:.2f} %" if a.levels else "-"
+        since = utc(a.drift.since_ns)
+        drift = a.drift.state + (f" since {since[:10]}" if since else "")
         age = a.current.get("age_days")
-        fit = "-" if rep.fit is None else _fit_text(rep.fit.to_dict())
-        table.add_row(
-            name, str(len(a.levels)), f"{a.hours:.1f}", level, drift, "-" if age is None else f"{age:.0f} d", fit
-        )
+        table.add_row(name, str(len(a.levels)), f"{a.hours:.1f}", level, drift, "-" if age is None else f"{age:.0f} d")
     stdout.print(table)
+    stdout.print("  residual: RMS of |h|/H − 1 in the newest log, with the calibration that was live")
+    for name, rep in sorted(result.vehicles.items()):
+        if rep.fit is not None:
+            stdout.print(f"  {name}: {_fit_text(rep.fit.to_dict())}")
     for record in result.unused:
         print_warning(f"{record.source}: {record.status}: {record.reason}")
     stdout.print(f"  wrote {out}")
@@ -129,11 +132,14 @@ def _print(result: FleetResult, out: Path) -> None:
 
 def _fit_text(fit: dict[str, Any]) -> str:
     if not fit["ok"]:
-        return f"refused: {fit['refusal']['reason']}"
+        return f"no new calibration: {fit['refusal']['reason']} ({fit['refusal']['message']})"
     before = fit["residual_before"].get("relative")
-    after = fit["residual_after"]["relative"]
-    change = f"{100 * before:.2f} → " if before is not None else ""
-    return f"{fit['model']}: residual {change}{100 * after:.2f} %, ±{fit['expected_heading_error_deg']:.2f}°"
+    change = f"{100 * before:.2f} % → " if before is not None else ""
+    after = 100 * fit["residual_after"]["relative"]
+    return (
+        f"new calibration ({fit['model']}, {fit['samples']} samples from {fit['logs']} logs): residual {change}"
+        f"{after:.2f} % of H, expected heading error {fit['expected_heading_error_deg']:.2f}° (1σ)"
+    )
 
 
 def _write_back(result: FleetResult, configs: dict[str, VehicleConfig]) -> None:
@@ -217,8 +223,10 @@ def register(app: typer.Typer) -> None:
         vehicles: Annotated[Path | None, typer.Option(help="Directory of the vehicle configs (with --write).")] = None,
     ) -> None:
         """The audit, and per vehicle a new calibration from its recent driving (<vehicle>/calibration.toml)."""
-        if write != (vehicles is not None):
+        if write and vehicles is None:
             raise InputError("--write needs --vehicles DIR (the vehicle configs whose calibration files it replaces)")
+        if vehicles is not None and not write:
+            raise InputError("--vehicles DIR is used with --write only (without it no vehicle file is touched)")
         settings = _settings(model, attitude, since)
         configs = vehicle_configs(vehicles) if vehicles is not None else None
         _command(sources, check_out_dir(out), settings, scheduler, workers, fit=True, as_json=json_out, configs=configs)

@@ -15,11 +15,9 @@ from headingkit.calibration import Calibration
 from headingkit.config import VehicleConfig
 from headingkit.errors import ConfigError, InputError
 from headingkit.offline.data import DriveData
+from headingkit.offline.models import ATTITUDE_SOURCES
 
 __all__ = ["ATTITUDE_SOURCES", "DEFAULT_ATTITUDE", "fit_attitude"]
-
-ATTITUDE_SOURCES: tuple[str, ...] = ("filtered", "truth")
-"""Attitudes :func:`fit_attitude` can give."""
 
 DEFAULT_ATTITUDE = "filtered"
 """What offline fits use unless told otherwise."""

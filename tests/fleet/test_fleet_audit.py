@@ -92,3 +92,28 @@ def test_trend_is_robust_and_needs_three_logs() -> None:
     assert t["low_per_day"] <= t["slope_per_day"] <= t["high_per_day"]
     assert trend(levels[:2]) == {}
     assert drift_verdict((), FleetSettings()).state == "ok"
+
+
+def test_residual_plot_marks_changes_and_drift(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    import io
+
+    from headingkit.offline.fleet.engine import VehicleReport
+    from headingkit.offline.fleet.output import plot_residual
+
+    other = dataclasses.replace(CAL, hard_iron=np.array([1.0, 2.0, 3.0]), created_utc="2026-07-03T12:00:00Z").to_toml()
+    logs = [_record(k, lv) for k, lv in enumerate([0.004, 0.005, 0.05, 0.06])]
+    logs[1] = dataclasses.replace(
+        logs[1], calibrations=((logs[1].start_ns, CAL_TEXT), (logs[1].start_ns + 10**11, other))
+    )
+    logs[2] = dataclasses.replace(logs[2], calibrations=((logs[2].start_ns, other),))
+    logs[3] = dataclasses.replace(
+        logs[3], status="truncated", reason="unfinished recording", calibrations=((logs[3].start_ns, other),)
+    )
+    summary = VehicleSummary("van", tuple(logs), SamplePool.empty(8))
+    audit = audit_vehicle(summary, FleetSettings())
+    assert audit.drift.state == "drifted" and len(audit.changes) == 1
+    png = io.BytesIO()
+    plot_residual(VehicleReport(summary, audit, None), FleetSettings(), png)
+    data = png.getvalue()
+    assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 20_000
+    (tmp_path / "residual.png").write_bytes(data)

@@ -110,6 +110,11 @@ def _cpu_s() -> float:
     return usage.ru_utime + usage.ru_stime
 
 
+def _warm_up() -> None:
+    """Import what the tasks use, so that a worker's first log is not charged with the imports."""
+    import headingkit.offline.fleet.engine  # noqa: F401  - the task functions and everything they import
+
+
 def _run_inline(sources: Sequence[str], s: FleetSettings, fit: bool, progress: Progress) -> FleetResult:
     t0, cpu0 = time.perf_counter(), _cpu_s()
     groups: dict[str, list[LogSummary]] = {}
@@ -197,8 +202,9 @@ def run_fleet(
 ) -> FleetResult:
     """Summarise, merge per vehicle, audit (and with ``fit`` recalibrate) the logs at ``sources`` (expanded URLs).
 
-    ``timing``: ``run_s`` (from the first log to the last report, cluster start-up excluded), ``startup_s``,
-    ``cpu_s`` (of every worker), ``peak_rss_mb`` (per worker process; with ``"none"`` this process).
+    ``timing``: ``run_s`` (from the first log to the last report), ``startup_s`` (starting or reaching the cluster
+    and importing headingkit on its workers), ``shutdown_s``, ``cpu_s`` (of every worker), ``peak_rss_mb`` (per worker
+    process; with ``"none"`` this process).
 
     Raises:
         ConfigError: a bad scheduler or worker count, or the ``fleet`` extra missing for a Dask scheduler.
@@ -211,12 +217,14 @@ def run_fleet(
         raise ConfigError(f"--workers (={workers}) must be in [1, 1024]")
     if scheduler == "none":
         result = _run_inline(sources, s, fit, report)
-        result.timing["startup_s"] = 0.0
+        result.timing.update(startup_s=0.0, shutdown_s=0.0)
         return result
     t0 = time.perf_counter()
     with _dask_client(scheduler, workers) as client:
+        client.run(_warm_up)
         startup = time.perf_counter() - t0
         result = _run_dask(client, sources, s, fit, report)
+        t1 = time.perf_counter()
     result.scheduler = scheduler
-    result.timing["startup_s"] = startup
+    result.timing.update(startup_s=startup, shutdown_s=time.perf_counter() - t1)
     return result

@@ -144,6 +144,7 @@ def plot_residual(report: VehicleReport, settings: FleetSettings, out: IO[bytes]
     """Draw the residual level of every log over calendar time as a PNG into ``out``."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
+    from matplotlib.ticker import FuncFormatter
 
     audit = report.audit
     levels = [v for v in audit.levels if np.isfinite(v.level)]
@@ -207,6 +208,9 @@ def plot_residual(report: VehicleReport, settings: FleetSettings, out: IO[bytes]
         )
     ax.xaxis_date()
     ax.set_yscale("log")
+    plain = FuncFormatter(lambda v, _pos: f"{v:g}")
+    ax.yaxis.set_major_formatter(plain)
+    ax.yaxis.set_minor_formatter(plain)
     ax.set_ylabel("residual level: RMS of |h|/H − 1 [% of H]")
     ax.set_xlabel("log start (UTC)")
     ax.grid(alpha=0.3, which="both")

@@ -5,8 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from headingkit.errors import ConfigError
-from headingkit.offline.attitude import ATTITUDE_SOURCES
-from headingkit.offline.models import OFFLINE_MODELS
+from headingkit.offline.models import ATTITUDE_SOURCES, OFFLINE_MODELS
 from headingkit.ranges import check_range
 
 __all__ = ["FLEET_MODELS", "FleetSettings"]
