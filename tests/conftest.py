@@ -57,3 +57,24 @@ def cli(capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch):  #
         return CliResult(code, out.out, out.err)
 
     return invoke
+
+
+@pytest.fixture(scope="session")
+def cli_session():  # type: ignore[no-untyped-def]
+    """Like ``cli``, usable from module- and session-scoped fixtures (output captured by redirecting the streams)."""
+    import contextlib
+    import io
+
+    from headingkit.cli import main
+
+    def invoke(*args: str) -> CliResult:
+        out, err = io.StringIO(), io.StringIO()
+        code = 0
+        with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+            try:
+                main(list(args))
+            except SystemExit as exc:
+                code = exc.code if isinstance(exc.code, int) else (0 if exc.code is None else 1)
+        return CliResult(code, out.getvalue(), err.getvalue())
+
+    return invoke

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import datetime as _dt
 import os
 import time
 import tomllib
@@ -41,15 +40,13 @@ def parse_since(text: str | None) -> int | None:
     """``--since`` as UNIX ns (a date alone is midnight UTC; a time without zone is UTC)."""
     if text is None:
         return None
+    from headingkit.offline.select import utc_timestamp
+
     try:
-        when = _dt.datetime.fromisoformat(text.replace("Z", "+00:00"))
+        return round(utc_timestamp(text) * 1e9)
     except ValueError as err:
-        raise InputError(
-            f"--since {text!r}: not an ISO 8601 date or time (e.g. 2026-07-01 or 2026-07-01T08:00Z)"
-        ) from err
-    if when.tzinfo is None:
-        when = when.replace(tzinfo=_dt.UTC)
-    return round(when.timestamp() * 1e9)
+        example = "e.g. 2026-07-01 or 2026-07-01T08:00Z"
+        raise InputError(f"--since {text!r}: not an ISO 8601 date or time ({example})") from err
 
 
 def check_out_dir(out: Path) -> Path:
@@ -230,3 +227,29 @@ def register(app: typer.Typer) -> None:
         settings = _settings(model, attitude, since)
         configs = vehicle_configs(vehicles) if vehicles is not None else None
         _command(sources, check_out_dir(out), settings, scheduler, workers, fit=True, as_json=json_out, configs=configs)
+
+    @group.command("demo")
+    def demo_command(
+        out: Annotated[Path, typer.Option("--out", help="New (or empty) directory for the demo fleet.")],
+        vehicles: Annotated[int, typer.Option(min=1, max=50, help="Simulated vans (the second one drifts).")] = 3,
+        logs: Annotated[int, typer.Option(min=1, max=1000, help="Logs per van, one per simulated day.")] = 6,
+        duration: Annotated[float, typer.Option(min=10.0, max=7200.0, help="Length of each log, s.")] = 120.0,
+    ) -> None:
+        """Write a simulated fleet to try the fleet commands on: configs/ and logs/<van>/ (one van drifts)."""
+        from headingkit.offline.fleet.demo import DemoVehicle, make_demo_fleet
+
+        if out.exists() and (not out.is_dir() or any(out.iterdir())):
+            raise InputError(f"--out {out}: exists and is not an empty directory")
+        check_out_dir(out)
+        vans = [
+            DemoVehicle(name=f"van-{k + 1}", errors_seed=k, drift_from_log=logs // 2 if k == 1 else None)
+            for k in range(vehicles)
+        ]
+        with stderr.status("simulating and recording the demo fleet ..."):
+            fleet = make_demo_fleet(out, vans, logs_per_vehicle=logs, duration_s=duration)
+        drifting = f" ({vans[1].name} drifts from its log {logs // 2 + 1})" if vehicles > 1 else ""
+        stdout.print(
+            f"  wrote {len(fleet.all_logs)} logs of {len(vans)} vans{drifting} to {out / 'logs'}, "
+            f"their configs to {out / 'configs'}"
+        )
+        stdout.print(f"  try: headingkit fleet recalibrate {out / 'logs'} --out {out / 'report'}")

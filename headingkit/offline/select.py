@@ -77,11 +77,20 @@ def parse_time(text: str, t0: float, t_end: float) -> float:
             raise InputError(f"time {text!r} is not finite")
         return (t_end + offset) if offset < 0 else (t0 + offset)
     try:
-        when = _dt.datetime.fromisoformat(value.replace("Z", "+00:00"))
+        return utc_timestamp(value)
     except ValueError as err:
         raise InputError(
             f"time {text!r} is neither seconds from the start (e.g. 90) nor an ISO time (e.g. 2026-07-02T12:00:30Z)"
         ) from err
+
+
+def utc_timestamp(text: str) -> float:
+    """UNIX time (s) of an ISO 8601 date or time (``Z`` or an offset; none means UTC).
+
+    Raises:
+        ValueError: not ISO 8601.
+    """
+    when = _dt.datetime.fromisoformat(text.strip().replace("Z", "+00:00"))
     if when.tzinfo is None:
         when = when.replace(tzinfo=_dt.UTC)
     return when.timestamp()

@@ -234,6 +234,8 @@ def recalibrate(
     """
     if model not in OFFLINE_MODELS:
         raise ConfigError(f"model (={model!r}) must be one of {', '.join(OFFLINE_MODELS)}")
+    if model == "hard-iron" and current is None:
+        raise CalibrationError("missing_reference", "the hard-iron model updates a current calibration; none given")
     settings = settings or FitSettings(field_range=(10.0, 100.0))
     warnings: list[str] = list(drive.notes)
     drive, gyr, acc, mag = _usable_samples(drive, config, current, warnings)
@@ -359,9 +361,7 @@ def _fit_hard_iron(
     recalibration's ring update, :func:`headingkit.recal.refit.fit_hard_iron_update`), against the WMM field
     strength and dip when the location is known (else the current calibration's)."""
     if current is None:
-        raise CalibrationError(
-            "missing_reference", "the hard-iron model updates the current calibration, and there is none"
-        )
+        raise CalibrationError("missing_reference", "the hard-iron model updates a current calibration; none given")
     dip_deg = earth.dip_deg if earth is not None else current.dip_deg
     updated = fit_hard_iron_update(
         BufferData(t, mag, grav, np.ones(len(t), dtype=bool)),

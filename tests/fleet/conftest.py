@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from fleet_helpers import DURATION_S, LOGS_PER_VEHICLE, TRUNCATE_FRACTION, TRUNCATED, VEHICLES, Fleet, invoke
+from fleet_helpers import DURATION_S, LOGS_PER_VEHICLE, TRUNCATE_FRACTION, TRUNCATED, VEHICLES, Fleet
 
 from headingkit.offline.fleet.demo import make_demo_fleet
 
@@ -33,20 +33,32 @@ def fleet(tmp_path_factory: pytest.TempPathFactory) -> Fleet:
 
 
 @pytest.fixture(scope="session")
-def recalibrated_none(fleet: Fleet, tmp_path_factory: pytest.TempPathFactory) -> Path:
+def recalibrated_none(fleet: Fleet, tmp_path_factory: pytest.TempPathFactory, cli_session) -> Path:  # type: ignore[no-untyped-def]
     """`headingkit fleet recalibrate LOGS --out DIR --scheduler none`."""
     out = tmp_path_factory.mktemp("none") / "report"
-    res = invoke("fleet", "recalibrate", str(fleet.logs_dir), "--out", str(out), "--scheduler", "none")
+    res = cli_session("fleet", "recalibrate", str(fleet.logs_dir), "--out", str(out), "--scheduler", "none")
     assert res.returncode == 0, res.stderr
     return out
 
 
 @pytest.fixture(scope="session")
-def recalibrated_local(fleet: Fleet, tmp_path_factory: pytest.TempPathFactory) -> Path:
+def recalibrated_local(fleet: Fleet, tmp_path_factory: pytest.TempPathFactory, cli_session) -> Path:  # type: ignore[no-untyped-def]
     """The same on a Dask LocalCluster of two worker processes (started and closed by the command)."""
     out = tmp_path_factory.mktemp("local") / "report"
-    res = invoke(
+    res = cli_session(
         "fleet", "recalibrate", str(fleet.logs_dir), "--out", str(out), "--scheduler", "local", "--workers", "2"
     )
     assert res.returncode == 0, res.stderr
     return out
+
+
+@pytest.fixture
+def fleet_cli(cli_session):  # type: ignore[no-untyped-def]
+    """``fleet_cli(COMMAND, SOURCE, OUT, *OPTIONS)``: ``headingkit fleet COMMAND SOURCE --out OUT`` in this process, on
+    ``--scheduler none`` unless the options name another."""
+
+    def run(command: str, source: Path | str, out: Path, *options: str):  # type: ignore[no-untyped-def]
+        scheduler = () if "--scheduler" in options else ("--scheduler", "none")
+        return cli_session("fleet", command, str(source), "--out", str(out), *scheduler, *options)
+
+    return run

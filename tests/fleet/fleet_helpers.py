@@ -1,9 +1,7 @@
-"""Shared pieces of the fleet tests: the generated fleet's layout and an in-process CLI runner."""
+"""Shared pieces of the fleet tests: the generated fleet's layout and its summaries."""
 
 from __future__ import annotations
 
-import contextlib
-import io
 import json
 from dataclasses import dataclass
 from pathlib import Path
@@ -29,25 +27,6 @@ class Fleet:
     logs_dir: Path
     truncated: Path
     broken: Path
-
-
-class CliRun:
-    def __init__(self, code: int, out: str, err: str) -> None:
-        self.returncode, self.stdout, self.stderr = code, out, err
-
-
-def invoke(*args: str) -> CliRun:
-    """``headingkit ARGS`` in this process through the real error handler (usable from session fixtures)."""
-    from headingkit.cli import main
-
-    out, err = io.StringIO(), io.StringIO()
-    code = 0
-    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
-        try:
-            main(list(args))
-        except SystemExit as exc:
-            code = exc.code if isinstance(exc.code, int) else (0 if exc.code is None else 1)
-    return CliRun(code, out.getvalue(), err.getvalue())
 
 
 def read_summary(directory: Path) -> dict[str, Any]:

@@ -72,3 +72,11 @@ def test_the_drives_together_give_a_calibration(drives: DemoFleet) -> None:
         rms = float(np.sqrt(np.mean(diff**2)))
         print(f"{Path(log).name}: calibration-only heading error {rms:.3f}° RMS")
         assert rms <= HEADING_BOUND_DEG
+
+
+def test_hard_iron_model_needs_a_current_calibration(drives: DemoFleet) -> None:
+    config = load_config(drives.configs["van-d"])
+    drive = load_drive(drives.logs["van-d"][:1], config)
+    with pytest.raises(CalibrationError) as refused:
+        recalibrate(drive, config, None, model="hard-iron")
+    assert refused.value.reason == "missing_reference"

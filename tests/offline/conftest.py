@@ -108,25 +108,6 @@ def vehicle_copy(tmp_path, good_drive) -> Vehicle:
 
 
 @pytest.fixture(scope="module")
-def cli_module():
+def cli_module(cli_session):  # type: ignore[no-untyped-def]
     """Like the project's ``cli`` fixture, usable from module-scoped fixtures (output captured by redirection)."""
-    import contextlib
-    import io
-
-    from headingkit.cli import main
-
-    class Result:
-        def __init__(self, code: int, out: str, err: str) -> None:
-            self.returncode, self.stdout, self.stderr = code, out, err
-
-    def invoke(*args: str) -> Result:
-        out, err = io.StringIO(), io.StringIO()
-        code = 0
-        with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
-            try:
-                main(list(args))
-            except SystemExit as exc:
-                code = exc.code if isinstance(exc.code, int) else (0 if exc.code is None else 1)
-        return Result(code, out.getvalue(), err.getvalue())
-
-    return invoke
+    return cli_session
