@@ -135,11 +135,15 @@ def _run_inline(sources: Sequence[str], s: FleetSettings, fit: bool, progress: P
 
 @contextlib.contextmanager
 def _dask_client(scheduler: str, workers: int | None) -> Iterator[Any]:
-    require("dask")
+    dask = require("dask")
     distributed = require("distributed")
     with contextlib.ExitStack() as stack:
         if scheduler == "local":
             n = workers if workers is not None else max(1, len(os.sched_getaffinity(0)))
+            # Dask's workers trim the C heap on every free above 64 kB by default (MALLOC_TRIM_THRESHOLD_): with a
+            # log's arrays of tens of MB that cost 4.7x the page faults and ~40 % more CPU per log here (measured);
+            # the heap's own threshold keeps a worker's memory as flat (benchmarks/bench_fleet.py).
+            stack.enter_context(dask.config.set({"distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": None}))
             cluster = stack.enter_context(
                 distributed.LocalCluster(
                     n_workers=n,
