@@ -117,3 +117,17 @@ def test_residual_plot_marks_changes_and_drift(tmp_path) -> None:  # type: ignor
     data = png.getvalue()
     assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 20_000
     (tmp_path / "residual.png").write_bytes(data)
+
+
+def test_fit_pools_from_the_latest_episode_or_calibration_change() -> None:
+    from headingkit.offline.fleet.fit import fit_start
+
+    assert fit_start(_audit([0.004] * 5)) == (None, "all logs")
+    ended = _audit([0.004, 0.05, 0.05, 0.004, 0.004])  # an episode that ended: its iron may still be there
+    assert fit_start(ended) == (T0 + DAY_NS, "since the latest drift episode began")
+    other = dataclasses.replace(CAL, hard_iron=np.array([1.0, 2.0, 3.0])).to_toml()
+    logs = [_record(k, lv) for k, lv in enumerate([0.004, 0.05, 0.05, 0.004, 0.004])]
+    logs[3] = dataclasses.replace(logs[3], calibrations=((logs[3].start_ns, other),))  # a new calibration file
+    logs[4] = dataclasses.replace(logs[4], calibrations=((logs[4].start_ns, other),))
+    changed = audit_vehicle(VehicleSummary("van", tuple(logs), SamplePool.empty(8)), FleetSettings())
+    assert fit_start(changed) == (T0 + 3 * DAY_NS, "since the latest calibration change")

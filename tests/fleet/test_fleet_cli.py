@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import shutil
+import tomllib
 from pathlib import Path
 
 import pytest
@@ -34,7 +35,11 @@ def test_out_dir_is_created_reused_and_only_our_files_replaced(fleet: Fleet, tmp
     summary = read_summary(out)
     assert summary["command"] == "fleet recalibrate" and summary["vehicles"]["van-a"]["fit"]["ok"]
     cal = Calibration.load(out / "van-a" / "calibration.toml")  # the format `headingkit calibrate` writes
-    assert cal.model == summary["vehicles"]["van-a"]["fit"]["calibration"]["model"]
+    fit = summary["vehicles"]["van-a"]["fit"]
+    assert cal.to_dict() == fit["calibration"]
+    context = tomllib.loads((out / "van-a" / "calibration.toml").read_text(encoding="utf-8"))["fit"]["fleet"]
+    assert context["residual_before_relative"] == fit["residual_before"]["relative"]
+    assert context["residual_after_rms_ut"] == fit["residual_after"]["rms_ut"] and context["logs"] == 6
     png = out / "van-a" / "residual.png"
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 20_000
 
@@ -63,7 +68,11 @@ def test_write_replaces_the_vehicles_calibration_files_only_when_asked(fleet: Fl
     after = _files(configs)
     backups = [name for name in after if name.startswith("van-b.cal.") and name != "van-b.cal.toml"]
     assert len(backups) == 1 and after[backups[0]] == before["van-b.cal.toml"]  # the old one kept
-    assert after["van-b.cal.toml"] == (tmp_path / "b" / "van-b" / "calibration.toml").read_bytes()
+    written, reported = (
+        Calibration.load(configs / "van-b.cal.toml"),
+        Calibration.load(tmp_path / "b" / "van-b" / "calibration.toml"),
+    )
+    assert written.to_dict() == reported.to_dict()  # the fit the report holds
     others = ("van-a", "van-c")  # vehicles without logs in this run are left alone
     assert {k: v for k, v in after.items() if k.startswith(others)} == {
         k: v for k, v in before.items() if k.startswith(others)

@@ -112,3 +112,18 @@ def test_new_calibration_fixes_the_later_logs(fleet: Fleet, recalibrated_none: P
     overall = float(np.sqrt(squares / count))
     print(f"van-b logs 4-6 with the new calibration, every sample: heading RMSE vs truth {overall:.3f}°")
     assert overall <= ISSUE_BOUND_DEG
+
+
+def test_truth_is_used_only_when_asked(fleet: Fleet) -> None:
+    from headingkit.offline.fleet import FleetSettings, run_fleet
+
+    logs = [str(p) for p in fleet.demo.logs["van-b"]]
+    default = run_fleet(logs, FleetSettings(), fit=True).vehicles["van-b"]
+    assert {r.attitude for r in default.summary.logs} == {"/heading"}  # the logged EKF, never /truth/pose
+    assert default.fit is not None and default.fit.result is not None
+    assert default.fit.result["heading_vs_reference"] == {}  # no reference was there to compare with
+    asked = run_fleet(logs, FleetSettings(attitude="truth"), fit=True).vehicles["van-b"]
+    assert {r.attitude for r in asked.summary.logs} == {"/truth/pose"}
+    assert asked.fit is not None and asked.fit.result is not None
+    assert "/truth/pose" in asked.fit.result["gravity_source"]
+    assert asked.fit.result["heading_vs_reference"]["new_rmse_deg"] < 0.5  # tilt heading vs the reference

@@ -1,7 +1,8 @@
 """The fit of one vehicle: its pooled samples → the offline recalibration (:func:`headingkit.offline.recalibrate`).
 
-Which samples: the vehicle's pool from the log where its drift began (when the audit flags or suspects a drift:
-the data before it saw another iron), else all of it — the most recent driving in every direction.
+Which samples (:func:`fit_start`): the vehicle's pool from the start of its latest drift episode (flagged,
+suspected, or one that ended) or its latest calibration change, whichever is later — the data before saw another
+iron —, else all of it: the most recent driving in every direction.
 
 Which model (``model="auto"``): when the vehicle has a calibration, two fits compete —
 
@@ -49,6 +50,14 @@ MODEL_PARAMETERS: dict[str, int] = {
 """Free parameters of each fitted model, for the information criterion."""
 
 
+RESULT_KEYS: tuple[str, ...] = (
+    "model", "reason", "gravity_source", "attitude_source", "residual_before", "residual_after",
+    "expected_heading_error_deg", "coverage", "azimuth_coverage", "change", "heading_vs_reference", "warnings",
+    "calibration",
+)  # fmt: skip
+"""What ``summary.json`` keeps of the offline recalibration's result, per vehicle."""
+
+
 @dataclass(frozen=True, slots=True)
 class VehicleFit:
     """A vehicle's new calibration (or the named refusal) and what a person needs to judge it."""
@@ -73,24 +82,7 @@ class VehicleFit:
         if self.refusal is not None:
             out["refusal"] = self.refusal
         if self.result is not None:
-            r = self.result
-            out.update(
-                {
-                    k: r[k]
-                    for k in (
-                        "model",
-                        "reason",
-                        "residual_before",
-                        "residual_after",
-                        "expected_heading_error_deg",
-                        "coverage",
-                        "azimuth_coverage",
-                        "change",
-                        "warnings",
-                        "calibration",
-                    )
-                }
-            )
+            out.update({k: self.result[k] for k in RESULT_KEYS})
         return out
 
 
@@ -150,15 +142,28 @@ def _vehicle_config(summary: VehicleSummary) -> VehicleConfig:
     return dataclasses.replace(config, mounting=MountingSettings())  # pooled samples are in the body frame
 
 
+def fit_start(audit: VehicleAudit) -> tuple[int | None, str]:
+    """From when a vehicle's samples are pooled for its fit (UNIX ns; None: all) and why: the start of its latest
+    drift episode (flagged, suspected or ended) or its latest calibration change, whichever is later — data from
+    before either saw another iron, or were judged by another calibration for a reason."""
+    episode = audit.drift.episodes[-1][0] if audit.drift.episodes else None
+    change = audit.changes[-1].t_ns if audit.changes else None
+    if episode is None and change is None:
+        return None, "all logs"
+    if change is None or (episode is not None and episode >= change):
+        return episode, "since the latest drift episode began"
+    return change, "since the latest calibration change"
+
+
 def fit_vehicle(summary: VehicleSummary, audit: VehicleAudit, settings: FleetSettings | None = None) -> VehicleFit:
     """Fit a new calibration for one vehicle from its pool (module docstring); a refusal is returned, not raised."""
     s = settings if settings is not None else FleetSettings()
-    since = audit.drift.since_ns if audit.drift.state != "ok" else None
+    since, since_why = fit_start(audit)
     pool = summary.pool.since(since)
     newest = summary.newest
     current = Calibration.from_toml(newest.calibrations[-1][1]) if newest.calibrations else None
     source = "/truth/pose" if s.attitude == "truth" else newest.attitude or "/heading"
-    selection = f"{len(pool)} samples pooled from {pool.logs} logs" + (f" since {utc(since)}" if since else "")
+    selection = f"{len(pool)} samples pooled from {pool.logs} logs" + (f", {since_why} ({utc(since)})" if since else "")
     outcome = VehicleFit(summary.vehicle, None, None, None, since, pool.logs, len(pool), "")
     try:
         if len(pool) == 0:

@@ -25,8 +25,10 @@ from pathlib import Path
 from typing import IO, Any
 
 import numpy as np
+import tomli_w
 
 from headingkit.offline.fleet.engine import FleetResult, VehicleReport
+from headingkit.offline.fleet.fit import VehicleFit
 from headingkit.offline.fleet.settings import FleetSettings
 from headingkit.offline.fleet.summary import utc
 
@@ -114,6 +116,30 @@ def _write_bytes(path: Path, data: bytes) -> Path:
     return path
 
 
+def calibration_file(fit: VehicleFit) -> str:
+    """``<vehicle>/calibration.toml``: the ``[calibration]`` table ``headingkit calibrate`` writes, and in its
+    ``[fit.fleet]`` table what the fleet fit was made from and how it did (residual before and after, % of H and µT)."""
+    cal = fit.calibration
+    if cal is None or fit.result is None:
+        raise ValueError(f"{fit.vehicle}: no new calibration to write")
+    before, after = fit.result["residual_before"], fit.result["residual_after"]
+    fleet = {
+        "vehicle": fit.vehicle,
+        "model": fit.result["model"],
+        "choice": fit.choice,
+        "logs": fit.logs,
+        "samples": fit.samples,
+        "since_utc": utc(fit.since_ns) or "",
+        "residual_before_rms_ut": before.get("rms_ut", float("nan")),
+        "residual_before_relative": before.get("relative", float("nan")),
+        "residual_after_rms_ut": after["rms_ut"],
+        "residual_after_relative": after["relative"],
+        "expected_heading_error_deg": cal.expected_heading_error_deg,
+    }
+    fleet = {k: v for k, v in fleet.items() if not (isinstance(v, float) and not np.isfinite(v))}
+    return tomli_w.dumps({"calibration": cal.to_dict(), "fit": {**cal.fit_info(), "fleet": fleet}})
+
+
 def write_outputs(result: FleetResult, settings: FleetSettings, directory: Path, *, command: str) -> list[Path]:
     """Write ``summary.json`` and each vehicle's files into ``directory`` (created if missing); returns the paths."""
     directory.mkdir(parents=True, exist_ok=True)
@@ -122,7 +148,7 @@ def write_outputs(result: FleetResult, settings: FleetSettings, directory: Path,
         vdir = directory / name
         vdir.mkdir(exist_ok=True)
         if report.fit is not None and report.fit.calibration is not None:
-            written.append(_write_bytes(vdir / CALIBRATION_NAME, report.fit.calibration.to_toml().encode("utf-8")))
+            written.append(_write_bytes(vdir / CALIBRATION_NAME, calibration_file(report.fit).encode("utf-8")))
         with _replacing(vdir / RESIDUAL_PLOT) as fh:
             plot_residual(report, settings, fh)
         written.append(vdir / RESIDUAL_PLOT)
