@@ -126,4 +126,7 @@ def test_truth_is_used_only_when_asked(fleet: Fleet) -> None:
     assert {r.attitude for r in asked.summary.logs} == {"/truth/pose"}
     assert asked.fit is not None and asked.fit.result is not None
     assert "/truth/pose" in asked.fit.result["gravity_source"]
-    assert asked.fit.result["heading_vs_reference"]["new_rmse_deg"] < 0.5  # tilt heading vs the reference
+    # per-sample tilt heading vs the reference: the stale calibration's error is gone, sensor noise remains
+    # (0.2 µT on an 18.7 µT horizontal field ≈ 0.6° per sample; measured 0.63° new against ≈ 20° stale)
+    vs_reference = asked.fit.result["heading_vs_reference"]
+    assert vs_reference["new_rmse_deg"] < 1.0 and vs_reference["old_rmse_deg"] > 10 * vs_reference["new_rmse_deg"]
