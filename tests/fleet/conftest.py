@@ -11,6 +11,8 @@ The fleet is written once per session (≈ 10 s); the CLI runs over it are share
 
 from __future__ import annotations
 
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -42,13 +44,16 @@ def recalibrated_none(fleet: Fleet, tmp_path_factory: pytest.TempPathFactory, cl
 
 
 @pytest.fixture(scope="session")
-def recalibrated_local(fleet: Fleet, tmp_path_factory: pytest.TempPathFactory, cli_session) -> Path:  # type: ignore[no-untyped-def]
-    """The same on a Dask LocalCluster of two worker processes (started and closed by the command)."""
+def recalibrated_local(fleet: Fleet, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The same on a Dask LocalCluster of two worker processes, started and closed by the command — run as its own
+    process (as a user runs it), with warnings as errors there too, so that nothing of the cluster (worker processes,
+    multiprocessing's resource tracker) outlives it beside the tests."""
     out = tmp_path_factory.mktemp("local") / "report"
-    res = cli_session(
-        "fleet", "recalibrate", str(fleet.logs_dir), "--out", str(out), "--scheduler", "local", "--workers", "2"
-    )
-    assert res.returncode == 0, res.stderr
+    cmd = [sys.executable, "-W", "error", "-m", "headingkit.cli", "fleet", "recalibrate", str(fleet.logs_dir),
+           "--out", str(out), "--scheduler", "local", "--workers", "2"]  # fmt: skip
+    done = subprocess.run(cmd, capture_output=True, text=True, timeout=600, check=False)
+    assert done.returncode == 0, done.stderr
+    assert "Warning" not in done.stderr and "Traceback" not in done.stderr, done.stderr
     return out
 
 
