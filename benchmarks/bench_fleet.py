@@ -38,7 +38,8 @@ def _row(label: str, logs: int, res) -> None:  # type: ignore[no-untyped-def]
     rss = ", ".join(f"{mb:.0f}" for mb in t["peak_rss_mb"])
     print(
         f"{label:34s} {logs:4d} logs  run {run_s:6.2f} s  {logs / run_s:6.2f} logs/s  "
-        f"{res.samples / run_s / 1e3:7.1f} k samples/s  cpu {t['cpu_s']:6.2f} s  start-up {t['startup_s']:5.2f} s  "
+        f"{res.samples / run_s / 1e3:7.1f} k samples/s  cpu {t['cpu_s']:6.2f} s "
+        f"({res.samples / t['cpu_s'] / 1e3:5.0f} k samples per CPU s)  start-up {t['startup_s']:5.2f} s  "
         f"peak RSS/worker [{rss}] MB"
     )
 
