@@ -39,6 +39,14 @@ GRAVITY_NED = np.array([0.0, 0.0, STANDARD_GRAVITY])
 #: Rotation taking FLU/ENU-style z-up axes (x fwd, y left, z up) into FRD (x fwd, y right, z down).
 R_FRD_FLU = np.diag([1.0, -1.0, -1.0])
 
+MAG_UNITS_UT: dict[str, float] = {"uT": 1.0, "µT": 1.0, "nT": 1e-3, "mT": 1e3, "T": 1e6, "G": 100.0, "mG": 0.1}
+"""Magnetic field units and their size in µT (the canonical unit inside headingkit): 1 G = 100 µT, 1 mG = 0.1 µT,
+1 nT = 10⁻³ µT, 1 T = 10⁶ µT."""
+
+PLAUSIBLE_EARTH_FIELD_UT = (10.0, 100.0)
+"""A magnetic field strength that can be the Earth's (22–67 µT at the surface, with margin for local anomalies
+and a sensor's scale error), µT."""
+
 #: Rotation taking ENU world vectors into NED world vectors (``v_ned = R_NED_ENU @ v_enu``).
 R_NED_ENU = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])
 

@@ -47,3 +47,30 @@ class RecordingError(HeadingkitError, OSError):
     """An MCAP recording cannot be written, read or repaired."""
 
     exit_code = 5
+
+
+class OutputError(HeadingkitError, OSError):
+    """An output path cannot be written: its directory is missing or read-only, it is a directory, a wrong suffix
+    (see :mod:`headingkit.outputs`)."""
+
+    exit_code = 2
+
+
+class OutputExistsError(OutputError, FileExistsError):
+    """An output file already exists and ``--force`` was not given — the same exit code in every command."""
+
+    exit_code = 6
+
+
+EXIT_CODES: dict[int, str] = {
+    0: "done",
+    1: "unexpected failure",
+    2: "bad input, config or output path (the message names it)",
+    3: "calibration refused (the message names the reason)",
+    4: "data source cannot be opened or read (CAN bus, log file), or no usable data in it",
+    5: "recording cannot be written, read or repaired",
+    6: "an output file already exists (use --force to replace it)",
+    130: "interrupted (Ctrl-C)",
+    143: "terminated (SIGTERM); the recording is finished",
+}
+"""Exit codes of the ``headingkit`` command (README, ``headingkit --help``)."""

@@ -36,7 +36,7 @@ from headingkit.recal.residual import CalibrationLike
 from headingkit.recording.encoding import stamp
 from headingkit.recording.messages import calibration_event, frame_transform_columns, location_fix
 from headingkit.recording.sink import RecordSink
-from headingkit.vehicle import data_decimal_year, fusion_settings_for, vehicle_earth_field
+from headingkit.vehicle import BUS_UNITS, data_decimal_year, fusion_settings_for, vehicle_earth_field
 
 if TYPE_CHECKING:
     from headingkit.canbus.assembler import ImuSample
@@ -90,7 +90,7 @@ class Pipeline:
 
     Args:
         config: the validated vehicle config.
-        calibration: the starting calibration (body frame).
+        calibration: the starting calibration (body frame, in any field unit: it is converted to the bus's µT).
         recorder: where to record (a :class:`~headingkit.recording.sink.RecordSink`: an open
             :class:`headingkit.recording.Recorder`, a replay's call queue, a live stream), or None to record nothing.
         recalibration: override ``[recalibration].enabled`` (None: as configured).
@@ -112,7 +112,8 @@ class Pipeline:
         self.config = config
         self.mounting = np.asarray(config.mounting.rotation, dtype=float)
         self._identity_mount = bool(np.allclose(self.mounting, np.eye(3)))
-        self._initial_calibration = calibration
+        # the edge between the bus (µT) and the calibration's own unit: convert once, everything after is µT
+        self._initial_calibration = calibration.in_units(BUS_UNITS)
         self._recal_settings = config.recalibration
         if recalibration is not None:
             self._recal_settings = dataclasses.replace(self._recal_settings, enabled=recalibration)

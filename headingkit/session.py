@@ -35,7 +35,7 @@ from headingkit.recording.sink import RecordSink
 from headingkit.recording.topics import session_topics
 from headingkit.simulation import SimulatedDrive
 from headingkit.sources import LiveBus, Mode, open_mode, with_can_overrides
-from headingkit.vehicle import load_vehicle_calibration
+from headingkit.vehicle import vehicle_calibration
 
 MAX_BLOCK_S = 1.0
 """Longest block of data processed and recorded at once, s (a simulation or replay delivers many seconds at a time;
@@ -366,7 +366,7 @@ def run_plan(plan: SessionPlan, *, display: Display | None = None) -> SessionOut
         SourceError: the source cannot be opened.
     """
     config = with_can_overrides(plan.config, plan.mode)
-    calibration = load_vehicle_calibration(config)
+    calibration = vehicle_calibration(config)
     persist = plan.persist if plan.persist is not None else isinstance(plan.mode, LiveBus)
     if plan.can_log is not None:
         check_can_log_path(plan.can_log)

@@ -15,7 +15,9 @@ import math
 from pathlib import Path
 
 from headingkit.calibration import Calibration
+from headingkit.calibration.result import suggest_units
 from headingkit.config import VehicleConfig
+from headingkit.conventions import PLAUSIBLE_EARTH_FIELD_UT
 from headingkit.errors import CalibrationError, ConfigError
 from headingkit.fusion.settings import FusionSettings
 from headingkit.fusion.wmm import EarthField, decimal_year, earth_field
@@ -28,6 +30,14 @@ DEFAULT_SIM_VEHICLE = Path("configs/simulated.toml")
 
 SIMULATED_VEHICLE_ERRORS_SEED = 0
 """Sensor-error seed of the built-in simulated vehicle (its shipped calibration was fitted for these errors)."""
+
+BUS_UNITS = "uT"
+"""Unit of the magnetometer samples the bus layer delivers (it converts every DBC unit to µT)."""
+
+FIELD_STRENGTH_TOLERANCE = 0.3
+"""Largest relative difference between a calibration's field strength H and the WMM field at the vehicle's
+location that ``run`` and ``config check`` accept (±30 %: local anomalies and a sensor's scale error stay well
+inside it; a unit mistake is a factor of 10 or more)."""
 
 
 def default_sim_vehicle() -> Path:
@@ -80,3 +90,55 @@ def load_vehicle_calibration(config: VehicleConfig) -> Calibration:
         return Calibration.load(path)
     except CalibrationError as err:
         raise ConfigError(f"{path}: {err}") from err
+
+
+def vehicle_calibration(config: VehicleConfig, *, decimal_year: float | None = None) -> Calibration:
+    """The vehicle's calibration as ``run`` uses it — the one check shared by ``run`` and ``config check``.
+
+    Loads the file (:func:`load_vehicle_calibration`), converts it to the bus's unit (µT; a calibration says in
+    which unit it was fitted) and compares its field strength H with the WMM field at the vehicle's location on
+    ``decimal_year`` (None: today) — or, without a position, with the range an Earth field can have.
+
+    Raises:
+        ConfigError: the file is missing or invalid, its unit is unknown, or H does not fit the vehicle's field
+            (beyond :data:`FIELD_STRENGTH_TOLERANCE`; the message suggests the unit the numbers look like).
+    """
+    path = config.calibration_path
+    cal = load_vehicle_calibration(config)
+    try:
+        bus = cal.in_units(BUS_UNITS)
+    except ConfigError as err:
+        raise ConfigError(f"{path}: {err}") from err
+    field = vehicle_earth_field(config, decimal_year=decimal_year)
+    label = cal.units or BUS_UNITS
+    shown = f"H = {cal.field_strength:.4g} {label}" + (
+        "" if label in ("uT", "µT") else f" ({bus.field_strength:.4g} µT)"
+    )
+    if field is not None:
+        expected = field.field_strength_ut
+        off = bus.field_strength / expected - 1.0
+        if abs(off) > FIELD_STRENGTH_TOLERANCE:
+            raise ConfigError(
+                f"{path}: calibration field strength {shown} differs from the WMM field {expected:.2f} µT at the "
+                f"vehicle's location by {off:+.0%} (tolerance ±{FIELD_STRENGTH_TOLERANCE:.0%})"
+                + _unit_hint(cal, expected)
+            )
+    else:
+        low, high = PLAUSIBLE_EARTH_FIELD_UT
+        if not low <= bus.field_strength <= high:
+            raise ConfigError(
+                f"{path}: calibration field strength {shown} is not an Earth field ({low:g}–{high:g} µT)"
+                + _unit_hint(cal, None)
+            )
+    return bus
+
+
+def _unit_hint(cal: Calibration, expected_ut: float | None) -> str:
+    label = cal.units or BUS_UNITS
+    unit = suggest_units(cal.field_strength, label, expected_ut=expected_ut)
+    if unit is None:
+        return "; refit it for this vehicle"
+    return (
+        f"; its numbers look like {unit}, not {label}: refit with `headingkit calibrate --units {unit}` (or fix the "
+        "file's units)"
+    )

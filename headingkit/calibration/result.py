@@ -23,7 +23,6 @@ from __future__ import annotations
 
 import datetime as _dt
 import os
-import tempfile
 import tomllib
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -33,8 +32,9 @@ import numpy as np
 import tomli_w
 from numpy.typing import ArrayLike
 
-from headingkit.conventions import FloatArray
+from headingkit.conventions import MAG_UNITS_UT, PLAUSIBLE_EARTH_FIELD_UT, FloatArray
 from headingkit.errors import ConfigError, InputError
+from headingkit.outputs import write_text
 from headingkit.ranges import check_range
 
 MODELS = ("identity", "offset", "diag", "full", "planar", "ground")
@@ -109,8 +109,11 @@ class Calibration:
     def __post_init__(self) -> None:
         for name, shape in (("soft_iron", (3, 3)), ("hard_iron", (3,)), ("rotation", (3, 3))):
             value = np.array(getattr(self, name), dtype=float)
-            if value.shape != shape or not np.all(np.isfinite(value)):
-                raise ConfigError(f"calibration {name} must be a finite array of shape {shape}, got {value!r}")
+            if value.shape != shape:
+                raise ConfigError(f"calibration {name} must have shape {shape}, got shape {value.shape}")
+            if not np.all(np.isfinite(value)):
+                shown = ", ".join(f"{v:.6g}" for v in value.ravel())
+                raise ConfigError(f"calibration {name} has non-finite values: [{shown}]")
             value.setflags(write=False)
             object.__setattr__(self, name, value)
         if not (np.isfinite(self.field_strength) and self.field_strength > 0.0):
@@ -167,8 +170,29 @@ class Calibration:
         )
 
     def with_units(self, units: str) -> Calibration:
-        """A copy carrying a different unit label."""
+        """A copy carrying a different unit label (the numbers unchanged; to convert, use :meth:`in_units`)."""
         return replace(self, units=units)
+
+    def in_units(self, units: str) -> Calibration:
+        """The same calibration for data in ``units`` (``uT``, ``G``, ``mG``, ``nT``, ``mT``, ``T``).
+
+        ``hard_iron``, ``field_strength`` and ``residual_rms`` are scaled; ``soft_iron`` and ``rotation`` are
+        dimensionless. A calibration without a unit label is taken as µT (files written before units were
+        recorded).
+
+        Raises:
+            ConfigError: either unit is not a magnetic field unit.
+        """
+        k = unit_factor(self.units or "uT") / unit_factor(units)
+        if k == 1.0 and self.units == units:
+            return self
+        return replace(
+            self,
+            hard_iron=self.hard_iron * k,
+            field_strength=self.field_strength * k,
+            residual_rms=self.residual_rms * k,
+            units=units,
+        )
 
     # ------------------------------------------------------------------------------------------ file
     def to_dict(self) -> dict[str, Any]:
@@ -267,18 +291,42 @@ class Calibration:
         return cls.from_toml(text, source=str(p))
 
     def save(self, path: str | os.PathLike[str]) -> Path:
-        """Write atomically (temporary file in the same directory, fsync, rename); returns the path."""
-        p = Path(path)
-        text = self.to_toml()
-        directory = p.parent if str(p.parent) else Path(".")
-        fd, tmp = tempfile.mkstemp(prefix=f".{p.name}.", suffix=".tmp", dir=directory)
-        try:
-            with os.fdopen(fd, "w", encoding="utf-8") as fh:
-                fh.write(text)
-                fh.flush()
-                os.fsync(fh.fileno())
-            os.replace(tmp, p)
-        except BaseException:
-            Path(tmp).unlink(missing_ok=True)
-            raise
-        return p
+        """Write through :func:`headingkit.outputs.write_text` (temporary file in the same directory, fsync,
+        rename; a replaced file keeps its permissions, a new one gets the umask's); returns the path.
+
+        Raises:
+            OutputError: the file cannot be written (its directory is missing or read-only, …).
+        """
+        return write_text(path, self.to_toml())
+
+
+def unit_factor(units: str) -> float:
+    """Size of one ``units`` in µT (:data:`headingkit.conventions.MAG_UNITS_UT`).
+
+    Raises:
+        ConfigError: not a magnetic field unit.
+    """
+    try:
+        return MAG_UNITS_UT[units]
+    except KeyError:
+        raise ConfigError(
+            f"calibration units (={units!r}) must be a magnetic field unit: {', '.join(MAG_UNITS_UT)}"
+        ) from None
+
+
+def suggest_units(field_strength: float, units: str, *, expected_ut: float | None = None) -> str | None:
+    """The unit the data was probably in when a field strength of ``field_strength`` (read as ``units``) is not an
+    Earth field: the unit that makes it one, or None when it already is one (or no unit does).
+
+    ``expected_ut``: the local field (WMM), µT; without it the plausible range
+    :data:`~headingkit.conventions.PLAUSIBLE_EARTH_FIELD_UT` is the test.
+    """
+    low, high = PLAUSIBLE_EARTH_FIELD_UT
+    if expected_ut is not None:
+        low, high = 0.7 * expected_ut, 1.3 * expected_ut
+    if units in MAG_UNITS_UT and low <= field_strength * MAG_UNITS_UT[units] <= high:
+        return None
+    for candidate in ("G", "mG", "nT", "T", "uT"):
+        if candidate != units and low <= field_strength * MAG_UNITS_UT[candidate] <= high:
+            return candidate
+    return None
