@@ -60,7 +60,8 @@ def check_output_file(
     """
     p = Path(path)
     if suffixes and p.suffix.lower() not in suffixes:
-        raise OutputError(f"{option} {p}: must end in {' or '.join(suffixes)}")
+        wanted = ", ".join(dict.fromkeys(suffixes))
+        raise OutputError(f"{option} {p}: unsupported output type {p.suffix!r}; use one of {wanted}")
     if p.is_dir():
         raise OutputError(f"{option} {p} is a directory; give a file name")
     parent = p.parent
@@ -72,7 +73,7 @@ def check_output_file(
         raise OutputError(f"{option} {p}: directory {parent} is not writable")
     if p.exists() or p.is_symlink():
         if not force:
-            raise OutputExistsError(f"{option} {p} already exists; refusing to replace it (use --force)")
+            raise OutputExistsError(f"{option} {p} already exists; refusing to overwrite it (use --force)")
         if not p.is_file():
             raise OutputError(f"{option} {p} exists and is not a regular file")
     return p

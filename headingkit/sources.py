@@ -100,9 +100,18 @@ def with_can_overrides(config: VehicleConfig, mode: Mode) -> VehicleConfig:
     return dataclasses.replace(config, can=dataclasses.replace(config.can, **changes)) if changes else config
 
 
-def simulated_drive(sim: Simulation, config: VehicleConfig, *, t0: float) -> SimulatedDrive:
+def simulated_drive(
+    sim: Simulation,
+    config: VehicleConfig,
+    *,
+    t0: float,
+    rate_hz: float = 200.0,
+    errors_seed: int = SIMULATED_VEHICLE_ERRORS_SEED,
+) -> SimulatedDrive:
     """The simulated vehicle's drive for ``config``: its mounting and location, the simulated vehicle's sensor
-    errors (:data:`~headingkit.vehicle.SIMULATED_VEHICLE_ERRORS_SEED`), WMM evaluated at the date ``t0`` (UNIX s)."""
+    errors (``errors_seed``, default :data:`~headingkit.vehicle.SIMULATED_VEHICLE_ERRORS_SEED`: the errors the
+    shipped ``configs/simulated.cal.toml`` was fitted for), WMM evaluated at the date ``t0`` (UNIX s), sampled at
+    ``rate_hz``. ``run --simulate`` and ``simulate`` both make their drive here."""
     loc = config.location
     where: dict[str, Any] = {}
     if loc.lat_deg is not None and loc.lon_deg is not None:
@@ -111,7 +120,8 @@ def simulated_drive(sim: Simulation, config: VehicleConfig, *, t0: float) -> Sim
         sim.scenario,
         duration_s=sim.duration_s,
         seed=sim.seed,
-        errors_seed=SIMULATED_VEHICLE_ERRORS_SEED,
+        rate_hz=rate_hz,
+        errors_seed=errors_seed,
         mounting=config.mounting.rotation,
         decimal_year=data_decimal_year(t0) or DEFAULT_DECIMAL_YEAR,
         gnss_rate_hz=sim.gnss_rate_hz,

@@ -22,8 +22,8 @@ from headingkit.calibration.coverage import coverage, spread
 from headingkit.calibration.ellipsoid import fit_ellipsoid, lower_triangular_root
 from headingkit.calibration.ground import PlanarFit, fit_ground, fit_planar, ground_unpack
 from headingkit.calibration.refine import Refined, refine, robust_sigma, unpack
-from headingkit.calibration.result import FIT_MODELS, Calibration
-from headingkit.conventions import FloatArray
+from headingkit.calibration.result import FIT_MODELS, Calibration, suggest_units
+from headingkit.conventions import MAG_UNITS_UT, FloatArray
 from headingkit.errors import CalibrationError, ConfigError, InputError
 from headingkit.ranges import check_range
 
@@ -217,6 +217,17 @@ def _choose(mag: FloatArray, model: str, settings: FitSettings) -> tuple[Refined
 
 
 # ------------------------------------------------------------------------------------------------ gates
+def _units_hint(value: float, units: str) -> str:
+    """`` (data read as uT; a field of 0.51 looks like G: use --units G)`` when another unit makes ``value`` an
+    Earth field."""
+    if not units or units not in MAG_UNITS_UT:
+        return ""
+    unit = suggest_units(value, units)
+    if unit is None:
+        return f" (the data was read as {units})"
+    return f" (the data was read as {units}; a field of {value:.4g} looks like {unit}: use --units {unit})"
+
+
 def _gates(
     cal_k: FloatArray,
     b: FloatArray,
@@ -225,6 +236,7 @@ def _gates(
     settings: FitSettings,
     *,
     horizontal_only: bool = False,
+    units: str = "",
 ) -> None:
     if not (np.all(np.isfinite(cal_k)) and np.all(np.isfinite(b)) and np.isfinite(h_nat)):
         raise CalibrationError("non_finite", "the fit produced non-finite parameters")
@@ -234,7 +246,8 @@ def _gates(
             if value is not None and not low <= value <= high:
                 raise CalibrationError(
                     "field_strength_implausible",
-                    f"{label} field strength {value:.4g} is outside the plausible range [{low:g}, {high:g}]",
+                    f"{label} field strength {value:.4g} is outside the plausible range [{low:g}, {high:g}]"
+                    + _units_hint(value, units),
                 )
     cond = float(np.linalg.cond(cal_k[:2, :2] if horizontal_only else cal_k))
     if not cond <= settings.max_condition:
@@ -358,7 +371,7 @@ def _finish_sphere(
     h_out = float(field_strength) if field_strength is not None else h_nat
     k = k_nat * (h_out / h_nat)
     b = ref.hard_iron
-    _gates(k, b, h_nat, field_strength, settings)
+    _gates(k, b, h_nat, field_strength, settings, units=common.get("units", ""))
     cal_raw = (m - b) @ k.T
     cov_dirs = coverage(cal_raw)
     if cov_dirs < settings.min_coverage:
@@ -586,6 +599,7 @@ def _finish_planar_family(
         field_strength if name == "ground" else None,
         settings,
         horizontal_only=name == "planar",
+        units=common.get("units", ""),
     )
     if not pf.condition < settings.max_jacobian_condition:
         raise CalibrationError(

@@ -1,8 +1,8 @@
 """CAN log files through python-can's readers and writers: Vector ``.asc``/``.blf``, candump ``.log`` and others.
 
-Reading wraps every failure in :class:`~headingkit.errors.SourceError` naming the file; writing goes to a
-temporary file next to the target and is renamed into place, so a crash never leaves a half-written log under the
-user's name, and an existing file is only replaced when ``overwrite=True``.
+Reading wraps every failure in :class:`~headingkit.errors.SourceError` naming the file; writing follows the output
+policy (:mod:`headingkit.outputs`): a temporary file next to the target, renamed into place, so a crash never
+leaves a half-written log under the user's name, and an existing file is only replaced when ``overwrite=True``.
 """
 
 from __future__ import annotations
@@ -14,6 +14,7 @@ from pathlib import Path
 import can
 
 from headingkit.errors import SourceError
+from headingkit.outputs import check_output_file, replacing
 
 LOG_SUFFIXES: tuple[str, ...] = (".asc", ".blf", ".log", ".trc", ".csv")
 """CAN log formats headingkit reads and writes (by file suffix)."""
@@ -58,29 +59,22 @@ def _iterate(p: Path) -> Iterator[can.Message]:
 
 
 def write_log(path: str | os.PathLike[str], messages: Iterable[can.Message], *, overwrite: bool = False) -> int:
-    """Write frames to a CAN log (format by suffix) atomically; returns the number of frames written.
+    """Write frames to a CAN log (format by suffix) under the output policy of :mod:`headingkit.outputs`
+    (temporary file beside it, renamed when complete; permissions of a replaced file kept); returns the number of
+    frames written.
 
     Raises:
-        SourceError: unknown format, the file exists and ``overwrite`` is false, or the write fails.
+        SourceError: unknown format.
+        OutputExistsError: the file exists and ``overwrite`` is false.
+        OutputError: its directory is missing or the write fails.
     """
     p = Path(path)
     _check_suffix(p)
-    if p.exists() and not overwrite:
-        raise SourceError(f"{p} already exists; refusing to overwrite it (choose another name or remove it)")
-    if not p.parent.is_dir():
-        raise SourceError(f"cannot write {p}: directory {p.parent} does not exist")
-    tmp = p.with_name(f".{p.stem}.partial{p.suffix}")
+    check_output_file(p, force=overwrite, option="CAN log")
     count = 0
-    try:
+    with replacing(p) as tmp:
         with can.Logger(tmp) as logger:
             for msg in messages:
                 logger.on_message_received(msg)
                 count += 1
-        os.replace(tmp, p)
-    except OSError as err:
-        tmp.unlink(missing_ok=True)
-        raise SourceError(f"cannot write CAN log {p}: {err}") from err
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
     return count

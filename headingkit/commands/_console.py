@@ -33,6 +33,16 @@ def print_fact(message: str) -> None:
     stderr.print(message, highlight=False, markup=False)
 
 
+class Rows:
+    """Collects ``(label, value)`` rows for :func:`print_rows` (``add_row`` like a rich table's)."""
+
+    def __init__(self) -> None:
+        self.rows: list[tuple[str, str]] = []
+
+    def add_row(self, label: str, value: str) -> None:
+        self.rows.append((label, value))
+
+
 def print_rows(rows: Sequence[tuple[str, str]], *, console: Console | None = None) -> None:
     """``label  value`` rows: a borderless table on a terminal, ``label: value`` lines otherwise."""
     con = console or stdout
@@ -41,7 +51,7 @@ def print_rows(rows: Sequence[tuple[str, str]], *, console: Console | None = Non
         table.add_column(style="bold")
         table.add_column()
         for label, value in rows:
-            table.add_row(label, value)
+            table.add_row(Text(label), Text(value))  # values are data, never markup
         con.print(table)
     else:
         for label, value in rows:
@@ -56,7 +66,7 @@ def print_table(headers: Sequence[str], rows: Sequence[Sequence[str]], *, consol
         for h in headers:
             table.add_column(h)
         for row in rows:
-            table.add_row(*row)
+            table.add_row(*(Text(cell) for cell in row))
         con.print(table)
     else:
         for row in (headers, *rows):

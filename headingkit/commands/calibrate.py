@@ -9,12 +9,12 @@ from typing import TYPE_CHECKING, Annotated, Any
 
 import numpy as np
 import typer
-from rich.table import Table
 
 from headingkit.calibration.result import FIT_MODELS
-from headingkit.commands._console import print_json, print_warning, stderr, stdout
+from headingkit.commands._console import Rows, print_fact, print_json, print_rows, print_warning, stderr, stdout
 from headingkit.conventions import FloatArray, quat_to_euler
 from headingkit.errors import ConfigError, InputError
+from headingkit.outputs import check_output_file, replacing
 
 if TYPE_CHECKING:  # the fit (scipy) is imported when the command runs, so `headingkit --help` starts fast
     from headingkit.calibration import Calibration
@@ -90,16 +90,16 @@ def summary(cal: Calibration, *, out: Path | None = None, extra: dict[str, Any] 
     return doc
 
 
-def print_summary(cal: Calibration, *, out: Path | None, extra: dict[str, Any] | None = None) -> None:
-    """Readable summary table on stdout."""
+def print_summary(
+    cal: Calibration, *, out: Path | None, plot: Path | None = None, extra: dict[str, Any] | None = None
+) -> None:
+    """Readable summary on stdout (a table on a terminal); ``wrote …`` facts on stderr."""
     unit = f" {cal.units}" if cal.units else ""
-    table = Table(title="magnetometer calibration", show_header=False, title_justify="left")
-    table.add_column(style="bold")
-    table.add_column()
-    table.add_row("model", f"[green]{cal.model}[/]  ({cal.reason})")
+    table = Rows()
+    table.add_row("model", f"{cal.model}  ({cal.reason})")
     table.add_row("field strength H", f"{cal.field_strength:.5g}{unit}")
     table.add_row("hard iron b", "[" + ", ".join(f"{v:.4g}" for v in cal.hard_iron) + f"]{unit}")
-    table.add_row("soft iron K_c", "\n".join("[" + ", ".join(f"{v:8.5f}" for v in row) + "]" for row in cal.soft_iron))
+    table.add_row("soft iron K_c", "; ".join("[" + ", ".join(f"{v:8.5f}" for v in row) + "]" for row in cal.soft_iron))
     angle = float(np.degrees(np.arccos(np.clip((np.trace(cal.rotation) - 1.0) / 2.0, -1.0, 1.0))))
     table.add_row("alignment", f"{'estimated' if cal.rotation_estimated else 'not estimated'}, {angle:.3f}°")
     if cal.dip_deg is not None:
@@ -110,10 +110,14 @@ def print_summary(cal: Calibration, *, out: Path | None, extra: dict[str, Any] |
     table.add_row("samples", f"{cal.n_samples} used, {cal.n_dropped} non-finite dropped, {cal.n_outliers} outliers")
     for key, value in (extra or {}).items():
         table.add_row(key.replace("_", " "), str(value))
-    table.add_row("written to", str(out) if out else "[dim](not written: no --out)[/]")
-    stdout.print(table)
+    table.add_row("written to", str(out) if out else "(not written: no --out)")
+    stdout.print("magnetometer calibration", style="bold", highlight=False)
+    print_rows(table.rows)
     for w in cal.warnings:
         print_warning(w)
+    for path in (out, plot):
+        if path is not None:
+            print_fact(f"wrote {path}")
 
 
 def _demo(seed: int) -> tuple[FloatArray, FloatArray, float, float, dict[str, Any]]:
@@ -186,11 +190,16 @@ def register(app: typer.Typer) -> None:
             str, typer.Option(help="Ground-model frame convention: auto | lower (lower-triangular K_c) | symmetric.")
         ] = "auto",
         plot: Annotated[Path | None, typer.Option("--plot", help="Write a PNG report here.")] = None,
+        force: Annotated[bool, typer.Option("--force", help="Replace existing --out / --plot files.")] = False,
         json_out: Annotated[bool, typer.Option("--json", help="Print a machine-readable summary.")] = False,
         demo: Annotated[bool, typer.Option("--demo", help="Calibrate simulated data (no INPUT).")] = False,
         seed: Annotated[int, typer.Option(help="Seed of the --demo data.")] = 0,
     ) -> None:
         """Fit a magnetometer calibration (hard iron, soft iron, alignment) and write it as TOML."""
+        if out is not None:
+            check_output_file(out, force=force, option="--out", suffixes=(".toml",))
+        if plot is not None:
+            check_output_file(plot, force=force, option="--plot", suffixes=(".png",))
         from headingkit.calibration import FitSettings, fit
 
         if model not in FIT_MODELS:
@@ -227,13 +236,16 @@ def register(app: typer.Typer) -> None:
         )
         if demo and field_strength is not None and dip_deg is not None:  # always set by the demo
             extra["demo_max_heading_error_deg"] = round(_demo_heading_check(cal, field_strength, dip_deg), 4)
-        if out is not None:
-            cal.save(out)
-        if plot is not None:
+        if plot is not None:  # the report first: a failure leaves neither file
             from headingkit.calibration.report import write_report
 
-            write_report(plot, mag[np.all(np.isfinite(mag), axis=1)], cal)
+            with replacing(plot) as tmp:
+                write_report(tmp, mag[np.all(np.isfinite(mag), axis=1)], cal)
+                if out is not None:
+                    cal.save(out)
+        elif out is not None:
+            cal.save(out)
         if json_out:
             print_json(summary(cal, out=out, extra=extra | ({"plot": str(plot)} if plot else {})))
         else:
-            print_summary(cal, out=out, extra=extra)
+            print_summary(cal, out=out, plot=plot, extra=extra)

@@ -6,12 +6,12 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Annotated
 
 import typer
-from rich.table import Table
 
-from headingkit.commands._console import print_json, print_warning, stdout
+from headingkit.commands._console import Rows, print_fact, print_json, print_rows, print_warning, stdout
 from headingkit.errors import CalibrationError, ConfigError, InputError
 from headingkit.offline.models import OFFLINE_MODELS
 from headingkit.offline.select import FIELDS
+from headingkit.outputs import check_output_file, replacing
 
 if TYPE_CHECKING:  # the fits are imported when the command runs, so `headingkit --help` starts fast
     from headingkit.offline import RecalibrationResult
@@ -22,9 +22,7 @@ _FIELDS = ", ".join(FIELDS)
 def _print(res: RecalibrationResult, *, written: Path | None, backup: Path | None, report: Path | None) -> None:
     cal = res.calibration
     stdout.print(f"[bold]headingkit recalibrate[/]: {res.selection}, {res.duration_s:.0f} s of data")
-    table = Table(show_header=False, box=None, pad_edge=False)
-    table.add_column(style="bold")
-    table.add_column()
+    table = Rows()
     table.add_row("model", f"{res.model} — {res.reason}")
     table.add_row("gravity", res.gravity_source)
     if res.earth is not None:
@@ -60,15 +58,15 @@ def _print(res: RecalibrationResult, *, written: Path | None, backup: Path | Non
         ref = res.heading_vs_reference
         old = f"{ref['old_rmse_deg']:.2f}° current → " if "old_rmse_deg" in ref else ""
         table.add_row("vs reference heading", f"RMSE {old}{ref['new_rmse_deg']:.2f}° new (tilt heading, per sample)")
-    stdout.print(table)
+    print_rows(table.rows)
     for w in res.warnings:
         print_warning(w)
     if written is not None:
-        stdout.print(f"  wrote {written}" + (f" (previous kept as {backup})" if backup is not None else ""))
+        print_fact(f"wrote {written}" + (f" (previous kept as {backup})" if backup is not None else ""))
     else:
-        stdout.print("  not written (use --out FILE or --write)")
+        print_fact("calibration not written (use --out FILE or --write)")
     if report is not None:
-        stdout.print(f"  report {report}")
+        print_fact(f"wrote {report}")
 
 
 def register(app: typer.Typer) -> None:
@@ -90,7 +88,8 @@ def register(app: typer.Typer) -> None:
         write: Annotated[
             bool, typer.Option(help="Replace the vehicle's calibration file (atomically; the old one is kept).")
         ] = False,
-        report: Annotated[Path | None, typer.Option(help="Write a report PNG here (new file).")] = None,
+        report: Annotated[Path | None, typer.Option(help="Write a report PNG here.")] = None,
+        force: Annotated[bool, typer.Option("--force", help="Replace existing --out / --report files.")] = False,
         json_out: Annotated[bool, typer.Option("--json", help="Print the result as JSON.")] = False,
     ) -> None:
         """Fit a new calibration from recorded data; --write replaces the vehicle's calibration file."""
@@ -98,9 +97,10 @@ def register(app: typer.Typer) -> None:
             raise InputError("give --out FILE or --write, not both")
         if model not in OFFLINE_MODELS:
             raise InputError(f"--model {model!r}: use one of {', '.join(OFFLINE_MODELS)}")
-        for label, path in (("--out", out), ("--report", report)):
-            if path is not None and path.exists():
-                raise InputError(f"{label} {path} already exists; refusing to overwrite it")
+        if out is not None:
+            check_output_file(out, force=force, option="--out", suffixes=(".toml",))
+        if report is not None:
+            check_output_file(report, force=force, option="--report", suffixes=(".png",))
         from headingkit.calibration import Calibration
         from headingkit.config import load_config
         from headingkit.offline import load_drive, recalibrate, select_samples, write_calibration, write_report
@@ -124,7 +124,11 @@ def register(app: typer.Typer) -> None:
         elif write:
             backup = write_calibration(res.calibration, config.calibration_path)
             written = config.calibration_path
-        report_path = write_report(report, res) if report is not None else None
+        report_path = None
+        if report is not None:
+            with replacing(report) as tmp:
+                write_report(tmp, res)
+            report_path = report
         if json_out:
             payload = res.to_dict()
             payload["written"] = str(written) if written is not None else None

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import csv
-import os
 from pathlib import Path
 from typing import TYPE_CHECKING, Annotated
 
@@ -11,12 +10,15 @@ import numpy as np
 import typer
 
 from headingkit.canbus.logfiles import LOG_SUFFIXES
-from headingkit.commands._console import print_json, stderr
+from headingkit.commands._console import print_fact, print_json
 from headingkit.errors import InputError
+from headingkit.outputs import check_output_file, replacing
 from headingkit.simulation.scenarios import SCENARIOS
 
 if TYPE_CHECKING:  # the simulator and CAN encoders are imported when the command runs: a fast `--help`
+    from headingkit.canbus import CanSettings
     from headingkit.simulation import SimulatedDrive
+    from headingkit.sources import Simulation
 
 CSV_COLUMNS = ("mx", "my", "mz", "ax", "ay", "az", "gx", "gy", "gz", "t", "speed_mps")
 """Sensor CSV columns: raw field µT, specific force m/s², angular rate rad/s (sensor axes), time s, vehicle speed
@@ -42,21 +44,12 @@ TRUTH_COLUMNS = (
 )
 
 
-def _write_csv_atomic(path: Path, header: tuple[str, ...], data: np.ndarray, *, overwrite: bool) -> None:
-    if path.exists() and not overwrite:
-        raise InputError(f"{path} already exists; refusing to overwrite it (use --force)")
-    if not path.parent.is_dir():
-        raise InputError(f"cannot write {path}: directory {path.parent} does not exist")
-    tmp = path.with_name(f".{path.name}.partial")
-    try:
-        with tmp.open("w", newline="", encoding="utf-8") as fh:
-            writer = csv.writer(fh)
-            writer.writerow(header)
-            writer.writerows([f"{v:.9g}" if v == v else "" for v in row] for row in data)  # NaN: empty cell
-        os.replace(tmp, path)
-    except OSError as err:
-        tmp.unlink(missing_ok=True)
-        raise InputError(f"cannot write {path}: {err}") from err
+def _write_csv(path: Path, header: tuple[str, ...], data: np.ndarray) -> None:
+    """A CSV through the output policy (temporary file beside it, renamed when complete)."""
+    with replacing(path) as tmp, tmp.open("w", newline="", encoding="utf-8") as fh:
+        writer = csv.writer(fh)
+        writer.writerow(header)
+        writer.writerows([f"{v:.9g}" if v == v else "" for v in row] for row in data)  # NaN: empty cell
 
 
 def sensor_table(drive: SimulatedDrive) -> np.ndarray:
@@ -101,18 +94,31 @@ def register(app: typer.Typer) -> None:
         ],
         scenario: Annotated[str, typer.Option(help=f"One of: {', '.join(SCENARIOS)}.")] = "drive",
         duration: Annotated[float | None, typer.Option(help="Vehicle time in s (default per scenario).")] = None,
-        seed: Annotated[int, typer.Option(help="Random seed (trajectory, sensor errors, noise).")] = 0,
+        seed: Annotated[int, typer.Option(help="Random seed (trajectory, noise, events).")] = 0,
+        vehicle: Annotated[
+            Path | None,
+            typer.Option(
+                help="Vehicle config to simulate (mounting, location, CAN profile); default: the built-in simulated "
+                "van, the vehicle of `run --simulate`.",
+                exists=True,
+                dir_okay=False,
+            ),
+        ] = None,
         errors_seed: Annotated[
-            int | None, typer.Option(help="Seed of the sensor errors alone (a fixed simulated vehicle).")
+            int | None,
+            typer.Option(help="Seed of another vehicle's sensor errors (default: the simulated van's, seed 0)."),
         ] = None,
         rate: Annotated[float, typer.Option(help="Sample rate in Hz.")] = 200.0,
-        profile: Annotated[str, typer.Option(help="CAN profile: dbc or j1939.")] = "dbc",
-        mag_divider: Annotated[int, typer.Option(help="Send the magnetometer every n-th sample.")] = 1,
+        profile: Annotated[
+            str | None, typer.Option(help="CAN profile dbc or j1939 (default: the vehicle config's).")
+        ] = None,
+        mag_divider: Annotated[int, typer.Option(min=1, help="Send the magnetometer every n-th sample.")] = 1,
         speed_divider: Annotated[
             int,
             typer.Option(
+                min=0,
                 help="Send the vehicle speed (dbc: VEH_WheelSpeed, j1939: CCVS PGN 65265) every n-th sample; "
-                "0 = no speed frames. Default 10 = 20 Hz at 200 Hz."
+                "0 = no speed frames. Default 10 = 20 Hz at 200 Hz.",
             ),
         ] = 10,
         gnss: Annotated[
@@ -123,49 +129,33 @@ def register(app: typer.Typer) -> None:
             ),
         ] = None,
         truth: Annotated[Path | None, typer.Option(help="Also write the truth (heading, tilt, ...) as CSV.")] = None,
-        force: Annotated[bool, typer.Option("--force", help="Overwrite existing output files.")] = False,
+        force: Annotated[bool, typer.Option("--force", help="Replace existing output files.")] = False,
         json_out: Annotated[bool, typer.Option("--json", help="Print a JSON summary on stdout.")] = False,
     ) -> None:
-        """Simulate a drive with sensor errors and magnetic events; write CAN frames and/or sensor samples."""
-        from headingkit.canbus import CanSettings, SpeedMapping, drive_frames, write_log
-        from headingkit.simulation import simulate
-
+        """Simulate a drive of the built-in simulated vehicle (or --vehicle); write CAN frames and/or samples."""
         if scenario not in SCENARIOS:
             raise InputError(f"unknown scenario {scenario!r}; choose one of: {', '.join(SCENARIOS)}")
-        if mag_divider < 1:
-            raise InputError(f"--mag-divider (={mag_divider}) must be ≥ 1")
-        if speed_divider < 0:
-            raise InputError(f"--speed-divider (={speed_divider}) must be ≥ 1, or 0 for no speed frames")
-        for path in [*out, *([truth] if truth else [])]:
-            suffix = path.suffix.lower()
-            if suffix not in (*LOG_SUFFIXES, ".csv") or (path is truth and suffix != ".csv"):
-                raise InputError(f"{path}: unsupported output type {suffix!r} (CAN log: {', '.join(LOG_SUFFIXES)})")
-            if path.exists() and not force:
-                raise InputError(f"{path} already exists; refusing to overwrite it (use --force)")
-        speed = SpeedMapping() if speed_divider > 0 else None  # the profile's default speed frame
-        settings = CanSettings(interface="virtual", channel="headingkit-sim", profile=profile, speed=speed)
-        drive = simulate(
-            scenario, duration_s=duration, rate_hz=rate, seed=seed, errors_seed=errors_seed, gnss_rate_hz=gnss
-        )
-        columns = CSV_COLUMNS + (GNSS_COLUMNS if drive.gnss is not None else ())
-        written: dict[str, int] = {}
         for path in out:
-            if path.suffix.lower() == ".csv":
-                _write_csv_atomic(path, columns, sensor_table(drive), overwrite=force)
-                written[str(path)] = len(drive)
-            else:
-                frames = drive_frames(drive, settings, mag_divider=mag_divider, speed_divider=speed_divider)
-                written[str(path)] = write_log(path, frames, overwrite=force)
+            check_output_file(path, force=force, option="--out", suffixes=(*LOG_SUFFIXES, ".csv"))
         if truth is not None:
-            _write_csv_atomic(truth, TRUTH_COLUMNS, truth_table(drive), overwrite=force)
-            written[str(truth)] = len(drive)
+            check_output_file(truth, force=force, option="--truth", suffixes=(".csv",))
+        if len({p.resolve() for p in [*out, *([truth] if truth else [])]}) < len(out) + (truth is not None):
+            raise InputError("the same file is named twice among --out/--truth")
+        from headingkit.sources import Simulation
+
+        drive, settings, vehicle_errors = _simulated(
+            Simulation(scenario=scenario, duration_s=duration, seed=seed, gnss_rate_hz=gnss),
+            vehicle, errors_seed, rate, profile, speed_divider,
+        )  # fmt: skip
+        written = _write_outputs(drive, settings, out, truth, mag_divider, speed_divider)
         summary = {
             "scenario": scenario,
             "seed": seed,
+            "errors_seed": vehicle_errors,
             "duration_s": drive.duration_s,
             "samples": len(drive),
-            "profile": profile,
-            "speed_frames": "none" if settings.speed is None else settings.speed.message,
+            "profile": settings.profile,
+            "speed_frames": "none" if settings.speed is None or speed_divider == 0 else settings.speed.message,
             "gnss_fixes": 0 if drive.gnss is None else len(drive.gnss),
             "field_strength_ut": drive.field.field_strength_ut,
             "declination_deg": drive.field.declination_deg,
@@ -174,13 +164,72 @@ def register(app: typer.Typer) -> None:
         }
         if json_out:
             print_json(summary)
-        else:
-            for written_path, count in written.items():
-                unit = "samples" if written_path.endswith(".csv") else "frames"
-                stderr.print(f"wrote {written_path}: {count} {unit}", highlight=False)
-            stderr.print(
-                f"{scenario}, seed {seed}: {drive.duration_s:.1f} s at {rate:g} Hz, H = "
-                f"{drive.field.field_strength_ut:.2f} µT, declination {drive.field.declination_deg:+.2f}°, "
-                f"{len(drive.events)} event(s)",
-                highlight=False,
+            return
+        for written_path, count in written.items():
+            unit = "samples" if written_path.endswith(".csv") else "frames"
+            print_fact(f"wrote {written_path}: {count} {unit}")
+        print_fact(
+            f"{scenario}, seed {seed}: {drive.duration_s:.1f} s at {rate:g} Hz, H = "
+            f"{drive.field.field_strength_ut:.2f} µT, declination {drive.field.declination_deg:+.2f}°, "
+            f"{len(drive.events)} event(s)"
+        )
+
+
+def _simulated(
+    sim: Simulation,
+    vehicle: Path | None,
+    errors_seed: int | None,
+    rate: float,
+    profile: str | None,
+    speed_divider: int,
+) -> tuple[SimulatedDrive, CanSettings, int]:
+    """The drive of the vehicle (default: the simulated van, as `run --simulate` makes it), its CAN settings and the
+    sensor-error seed used."""
+    import dataclasses
+
+    from headingkit.canbus.settings import GnssMapping, SpeedMapping
+    from headingkit.config import load_config
+    from headingkit.sources import simulated_drive, simulation_epoch
+    from headingkit.vehicle import SIMULATED_VEHICLE_ERRORS_SEED, default_sim_vehicle
+
+    config = load_config(vehicle if vehicle is not None else default_sim_vehicle())
+    settings = config.can
+    if profile is not None:  # another profile: its own magnetometer and speed frames
+        settings = dataclasses.replace(settings, profile=profile, mag=None, speed=SpeedMapping())
+    if speed_divider == 0:
+        settings = dataclasses.replace(settings, speed=None)
+    elif settings.speed is None:  # the profile's default speed frame, so a replay has the speed
+        settings = dataclasses.replace(settings, speed=SpeedMapping())
+    used = SIMULATED_VEHICLE_ERRORS_SEED if errors_seed is None else errors_seed
+    drive = simulated_drive(sim, config, t0=simulation_epoch(), rate_hz=rate, errors_seed=used)
+    if drive.gnss is not None and settings.gnss is None:  # the simulated receiver goes on the bus too
+        settings = dataclasses.replace(settings, gnss=GnssMapping())
+    return drive, settings, used
+
+
+def _write_outputs(
+    drive: SimulatedDrive,
+    settings: CanSettings,
+    out: list[Path],
+    truth: Path | None,
+    mag_divider: int,
+    speed_divider: int,
+) -> dict[str, int]:
+    """Write every output (checked before the simulation ran); ``{path: frames or samples}``."""
+    from headingkit.canbus import drive_frames, write_log
+    from headingkit.sources import simulation_epoch
+
+    written: dict[str, int] = {}
+    for path in out:
+        if path.suffix.lower() == ".csv":
+            _write_csv(path, CSV_COLUMNS + (GNSS_COLUMNS if drive.gnss is not None else ()), sensor_table(drive))
+            written[str(path)] = len(drive)
+        else:  # frame times are real dates (the simulator's epoch), as in `run --simulate`, so a replay dates WMM
+            frames = drive_frames(
+                drive, settings, t0=simulation_epoch(), mag_divider=mag_divider, speed_divider=speed_divider
             )
+            written[str(path)] = write_log(path, frames, overwrite=True)
+    if truth is not None:
+        _write_csv(truth, TRUTH_COLUMNS, truth_table(drive))
+        written[str(truth)] = len(drive)
+    return written

@@ -9,14 +9,14 @@ import pytest
 
 from headingkit.canbus import CanOutputSettings, CanSettings, SignalMapping, read_log, write_log
 from headingkit.canbus.settings import DEFAULT_DBC_PATH
-from headingkit.errors import ConfigError, SourceError
+from headingkit.errors import ConfigError, OutputExistsError, SourceError
 
 
 def test_write_refuses_to_overwrite_and_is_atomic(tmp_path: Path, dbc_frames) -> None:
     path = tmp_path / "a.asc"
     write_log(path, dbc_frames[:10])
     before = path.read_bytes()
-    with pytest.raises(SourceError, match="refusing to overwrite"):
+    with pytest.raises(OutputExistsError, match="refusing to overwrite"):  # the one output policy (exit code 6)
         write_log(path, dbc_frames[:20])
     assert path.read_bytes() == before
 
