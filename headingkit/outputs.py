@@ -45,6 +45,7 @@ def check_output_file(
     force: bool = False,
     option: str = "--out",
     suffixes: Sequence[str] = (),
+    kind: str = "output type",
 ) -> Path:
     """Refuse an output file that cannot (or must not) be written; returns it as a :class:`Path`.
 
@@ -53,6 +54,7 @@ def check_output_file(
         force: replace an existing file (otherwise an existing file is refused).
         option: how the user named it, for the message (``"--out"``, ``"--plot"``, …).
         suffixes: allowed suffixes (lower case, with the dot), or empty for any.
+        kind: what the suffix names, for the message (``"CAN log format"``).
 
     Raises:
         OutputExistsError: the file exists and ``force`` is false (exit code 6).
@@ -61,7 +63,7 @@ def check_output_file(
     p = Path(path)
     if suffixes and p.suffix.lower() not in suffixes:
         wanted = ", ".join(dict.fromkeys(suffixes))
-        raise OutputError(f"{option} {p}: unsupported output type {p.suffix!r}; use one of {wanted}")
+        raise OutputError(f"{option} {p}: unsupported {kind} {p.suffix!r}; use one of {wanted}")
     if p.is_dir():
         raise OutputError(f"{option} {p} is a directory; give a file name")
     parent = p.parent

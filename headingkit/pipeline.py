@@ -74,6 +74,37 @@ class BlockOutput:
         )
 
 
+MAG_REJECTED_ALARM = 0.9
+"""A run whose magnetometer was rejected for at least this share of its samples gets a diagnosis."""
+ACC_REJECTED_ALARM = 0.9
+"""The same for the accelerometer."""
+
+
+@dataclass(frozen=True, slots=True)
+class Health:
+    """How much of a run the filter could use: shares of samples (0..1) with the field / accelerometer rejected,
+    and a named diagnosis when one of them is extreme (None otherwise)."""
+
+    samples: int
+    mag_rejected: float
+    acc_rejected: float
+    diagnosis: str | None
+
+    def line(self) -> str:
+        """``health: field rejected 3 % of samples, accelerometer 1 %`` (+ `` — diagnosis``)."""
+        text = f"health: field rejected {self.mag_rejected:.0%} of samples, accelerometer {self.acc_rejected:.0%}"
+        return text + (f" — {self.diagnosis}" if self.diagnosis else "")
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain values for JSON summaries."""
+        return {
+            "samples": self.samples,
+            "mag_rejected_share": self.mag_rejected,
+            "acc_rejected_share": self.acc_rejected,
+            "diagnosis": self.diagnosis,
+        }
+
+
 @dataclass(slots=True)
 class PipelineCounters:
     """Running totals for the status display and the closing summary."""
@@ -83,6 +114,24 @@ class PipelineCounters:
     acc_rejected: int = 0
     calibration_changes: int = 0
     events: dict[str, int] = field(default_factory=dict)
+
+    def health(self) -> Health:
+        """Shares of rejected samples so far, with a diagnosis when the field or the accelerometer was (nearly)
+        never usable — the run's heading then rode on the gyro alone (field) or on an unchecked tilt (accel)."""
+        n = max(self.samples, 1)
+        mag, acc = self.mag_rejected / n, self.acc_rejected / n
+        diagnosis = None
+        if self.samples and mag >= MAG_REJECTED_ALARM:
+            diagnosis = (
+                f"magnetometer rejected {mag:.0%} — the calibration does not fit this sensor (check the vehicle with "
+                "`headingkit config check`, or fit a new one with `headingkit recalibrate`)"
+            )
+        elif self.samples and acc >= ACC_REJECTED_ALARM:
+            diagnosis = (
+                f"accelerometer rejected {acc:.0%} — check the mounting rotation and the accelerometer's unit and axes "
+                "in the vehicle's [can] section"
+            )
+        return Health(self.samples, mag, acc, diagnosis)
 
 
 class Pipeline:

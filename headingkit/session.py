@@ -25,9 +25,10 @@ from headingkit.canbus import CanSource, HeadingPublisher, ImuSample
 from headingkit.canbus.logfiles import LOG_SUFFIXES
 from headingkit.canbus.records import frames_to_columns
 from headingkit.config import VehicleConfig
-from headingkit.errors import ConfigError, InputError, SourceError
+from headingkit.errors import ConfigError, SourceError
 from headingkit.gnss import GnssFixes
-from headingkit.pipeline import BlockOutput, Pipeline
+from headingkit.outputs import check_output_dir, check_output_file, replacing
+from headingkit.pipeline import BlockOutput, Health, Pipeline
 from headingkit.ranges import check_range
 from headingkit.recal.events import RecalState
 from headingkit.recording import Recorder
@@ -58,6 +59,7 @@ class SessionSummary:
     stopped_by: str = "end of data"
     exit_code: int = 0
     source_name: str = ""
+    health: Health | None = None
 
     @property
     def duration_s(self) -> float:
@@ -179,6 +181,7 @@ def run_session(
     summary.source_status = source.status()
     summary.calibration_events = dict(pipeline.counters.events)
     summary.final_state = pipeline.state
+    summary.health = pipeline.counters.health()
     if not summary.frames:
         summary.frames = int(summary.source_status.get("frames", {}).get("frames", 0))
     return summary
@@ -287,8 +290,9 @@ def _block(
 BlockHook = Callable[[BlockOutput, CanSource], None]
 """Called after every block (e.g. to refresh a status display)."""
 
-Display = Callable[[Pipeline, CanSource, Recorder | None], AbstractContextManager[BlockHook | None]]
-"""Opens a display for a running session: a context manager giving the per-block hook (None: no hook)."""
+Display = Callable[[Pipeline, CanSource, Recorder | None, float | None], AbstractContextManager[BlockHook | None]]
+"""Opens a display for a running session — given the pipeline, the source, the recorder and the expected vehicle
+time, s (a simulation's length; None when unknown) — as a context manager giving the per-block hook."""
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
@@ -306,6 +310,7 @@ class SessionPlan:
         realtime: pace a replay or simulation at wall-clock speed.
         max_duration_s: stop after this much vehicle time, s (None: until the source ends or a signal).
         block_ms: live buses: the samples of this much wall time are processed as one block, ms (10–1000).
+        force: replace an existing ``can_log``.
     """
 
     mode: Mode
@@ -318,6 +323,7 @@ class SessionPlan:
     realtime: bool = False
     max_duration_s: float | None = None
     block_ms: float = 100.0
+    force: bool = False
 
     def __post_init__(self) -> None:
         check_range("SessionPlan", "block_ms", self.block_ms, 10, 1000)
@@ -329,16 +335,6 @@ class SessionOutcome:
 
     summary: SessionSummary
     pipeline: Pipeline
-
-
-def check_can_log_path(path: Path) -> None:
-    """Refuse a ``--can-log`` of an unknown format, one that exists, or one whose directory does not."""
-    if path.suffix.lower() not in LOG_SUFFIXES:
-        raise InputError(f"--can-log {path}: unknown CAN log format; use one of {', '.join(LOG_SUFFIXES)}")
-    if path.exists():
-        raise InputError(f"--can-log {path} already exists; refusing to overwrite it")
-    if not path.parent.is_dir():
-        raise InputError(f"--can-log {path}: directory {path.parent} does not exist")
 
 
 def open_recorder(config: VehicleConfig, log_dir: Path | None, *, truth: bool = False) -> Recorder:
@@ -354,27 +350,38 @@ def open_recorder(config: VehicleConfig, log_dir: Path | None, *, truth: bool = 
     return rec
 
 
+def check_plan_outputs(plan: SessionPlan) -> None:
+    """The output policy for a run, before anything opens: the ``--can-log`` file (its format, and replaced only
+    with ``force``) and the recording directory (created or reused)."""
+    if plan.can_log is not None:
+        check_output_file(
+            plan.can_log, force=plan.force, option="--can-log", suffixes=LOG_SUFFIXES, kind="CAN log format"
+        )
+    if plan.record:
+        check_output_dir(plan.log_dir or Path(plan.config.recording.directory), option="--log-dir")
+
+
 def run_plan(plan: SessionPlan, *, display: Display | None = None) -> SessionOutcome:
     """Open the plan's source, recorder and CAN log, run the session to its end, close everything.
 
     The recorder finishes its file and the CAN log is stopped whatever ends the session (end of data, duration,
-    Ctrl-C, SIGTERM, an error). ``display`` (see :data:`Display`) shows the live status while it runs.
+    Ctrl-C, SIGTERM, an error); the CAN log is written to a temporary file beside ``can_log`` and renamed when the
+    session ends. A session that decoded no sample leaves no recording behind (unless raw frames were recorded,
+    which are kept for inspection). ``display`` (see :data:`Display`) shows the live status while it runs.
 
     Raises:
-        ConfigError: the vehicle's calibration file is missing or invalid, or the recording directory unusable.
-        InputError: a bad ``can_log``.
+        ConfigError: the vehicle's calibration is missing, invalid or does not fit the vehicle's field.
+        OutputError, OutputExistsError: a bad ``can_log`` or recording directory.
         SourceError: the source cannot be opened.
     """
+    check_plan_outputs(plan)
     config = with_can_overrides(plan.config, plan.mode)
     calibration = vehicle_calibration(config)
     persist = plan.persist if plan.persist is not None else isinstance(plan.mode, LiveBus)
-    if plan.can_log is not None:
-        check_can_log_path(plan.can_log)
     keep_frames = plan.record or plan.can_log is not None
     opened = open_mode(plan.mode, config, realtime=plan.realtime, keep_frames=keep_frames)
-    with opened.source as source:
+    with opened.source as source, _can_log(plan.can_log) as can_logger:
         recorder = open_recorder(config, plan.log_dir, truth=opened.drive is not None) if plan.record else None
-        can_logger = can.Logger(plan.can_log) if plan.can_log is not None else None
         try:
             pipeline = Pipeline(config, calibration, recorder=recorder, recalibration=plan.recalibrate, persist=persist)
             truth = None
@@ -383,7 +390,8 @@ def run_plan(plan: SessionPlan, *, display: Display | None = None) -> SessionOut
             publisher = None
             if config.can_output.enabled and source.bus is not None:
                 publisher = HeadingPublisher(source.bus, config.can_output)
-            shown = display(pipeline, source, recorder) if display is not None else contextlib.nullcontext(None)
+            total = opened.drive.duration_s if opened.drive is not None else None
+            shown = display(pipeline, source, recorder, total) if display is not None else contextlib.nullcontext()
             with shown as on_block:
                 summary = run_session(
                     source, pipeline, recorder=recorder, truth=truth, publisher=publisher, can_logger=can_logger,
@@ -392,11 +400,32 @@ def run_plan(plan: SessionPlan, *, display: Display | None = None) -> SessionOut
         finally:
             if recorder is not None:
                 recorder.close()
-            if can_logger is not None:
-                can_logger.stop()
         if recorder is not None:
-            summary.recordings = [str(p) for p in recorder.paths]
+            summary.recordings = _kept_recordings(recorder.paths, summary)
     return SessionOutcome(summary, pipeline)
+
+
+@contextlib.contextmanager
+def _can_log(path: Path | None) -> Iterator[can.Listener | None]:
+    """A python-can logger writing ``path`` through a temporary file, renamed when the session ends."""
+    if path is None:
+        yield None
+        return
+    with replacing(path, sync=False) as tmp:
+        logger = can.Logger(tmp)
+        try:
+            yield logger
+        finally:
+            logger.stop()
+
+
+def _kept_recordings(paths: Sequence[Path], summary: SessionSummary) -> list[str]:
+    """The recording files to report; a session without a sample or a frame leaves none behind."""
+    if summary.samples == 0 and summary.frames == 0:
+        for p in paths:
+            p.unlink(missing_ok=True)
+        return []
+    return [str(p) for p in paths]
 
 
 def no_samples_error(summary: SessionSummary) -> SourceError:

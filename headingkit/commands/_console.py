@@ -20,7 +20,7 @@ from rich.text import Text
 class _Console(Console):
     """A rich console that never wraps when its output is not a terminal."""
 
-    def print(self, *objects: Any, soft_wrap: bool | None = None, **kwargs: Any) -> None:  # type: ignore[override]
+    def print(self, *objects: Any, soft_wrap: bool | None = None, **kwargs: Any) -> None:
         super().print(*objects, soft_wrap=(not self.is_terminal) if soft_wrap is None else soft_wrap, **kwargs)
 
 

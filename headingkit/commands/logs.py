@@ -8,10 +8,10 @@ from typing import Annotated
 
 import numpy as np
 import typer
-from rich.table import Table
 
-from headingkit.commands._console import print_json, print_warning, stderr, stdout
+from headingkit.commands._console import print_fact, print_json, print_table, print_warning, stderr, stdout
 from headingkit.errors import RecordingError
+from headingkit.outputs import check_output_file
 
 
 def _utc(t_ns: int | None) -> str:
@@ -46,15 +46,11 @@ def info_command(
     stdout.print(f"  end       : {_utc(result.end_ns)}")
     stdout.print(f"  duration  : {result.duration_s:.3f} s")
     stdout.print(f"  messages  : {result.message_count} in {result.chunk_count} chunk(s)")
-    table = Table(show_edge=False, pad_edge=False)
-    table.add_column("topic")
-    table.add_column("schema")
-    table.add_column("messages", justify="right")
-    table.add_column("rate Hz", justify="right")
+    rows = []
     for t in result.topics:
         rate = t.message_count / result.duration_s if result.duration_s > 0 else 0.0
-        table.add_row(t.topic, t.schema_name, str(t.message_count), f"{rate:.1f}")
-    stdout.print(table)
+        rows.append((t.topic, t.schema_name, str(t.message_count), f"{rate:.1f}"))
+    print_table(("topic", "schema", "messages", "rate Hz"), rows)
     if result.calibrations:
         stdout.print("  calibrations:")
         for c in result.calibrations:
@@ -72,11 +68,17 @@ def repair_command(
     force: Annotated[bool, typer.Option("--force", help="Replace an existing output file (never the input).")] = False,
 ) -> None:
     """Write a finished copy of a recording holding every complete, CRC-valid chunk."""
-    from headingkit.recording import repair
+    if not file.is_file():
+        raise RecordingError(f"{file}: no such file")
+    from headingkit.recording.repair import default_repair_path, repair
+
+    target = out if out is not None else default_repair_path(file)
+    if target.resolve() != file.resolve():  # repair refuses the input itself, with its own message
+        check_output_file(target, force=force, option="--out", suffixes=(".mcap",))
 
     result = repair(file, out, overwrite=force)
     stderr.print(result.report.describe(), highlight=False)
-    stdout.print(f"wrote {result.output} ({result.messages_written} messages)", highlight=False)
+    print_fact(f"wrote {result.output} ({result.messages_written} messages)")
 
 
 def check_command(
@@ -105,15 +107,9 @@ def plot_command(
 ) -> None:
     """Heading over time (and its error vs truth when recorded), σ, field rejections, residual and calibration
     events as one PNG."""
-    from headingkit.errors import InputError
     from headingkit.offline.timeline import load_timeline, plot_timeline
 
-    if out.suffix.lower() != ".png":
-        raise InputError(f"--out {out}: the plot is a PNG (name it *.png)")
-    if out.exists() and not force:
-        raise InputError(f"{out} already exists; refusing to overwrite it (use --force)")
-    if not out.parent.is_dir():
-        raise InputError(f"--out {out}: directory {out.parent} does not exist")
+    check_output_file(out, force=force, option="--out", suffixes=(".png",))
     timeline = load_timeline(files)
     plot_timeline(timeline, out, title=", ".join(f.name for f in files))
     err = timeline.error_deg
@@ -122,7 +118,7 @@ def plot_command(
         steady = err[timeline.t > 10.0]
         if steady.size:
             summary += f", true-heading RMSE vs truth {float(np.sqrt(np.nanmean(steady**2))):.2f}° after 10 s"
-    stdout.print(summary, highlight=False)
+    print_fact(summary)
 
 
 def register(app: typer.Typer) -> None:

@@ -8,8 +8,9 @@ from typing import TYPE_CHECKING, Annotated
 import typer
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
-from headingkit.commands._console import print_json, stderr, stdout
-from headingkit.errors import CalibrationError, ConfigError
+from headingkit.commands._console import print_fact, print_json, print_warning, stderr, stdout
+from headingkit.errors import CalibrationError, ConfigError, InputError
+from headingkit.outputs import check_output_file
 
 if TYPE_CHECKING:  # the pipeline is imported when the command runs, so `headingkit --help` starts fast
     from headingkit.offline import ReplayResult
@@ -18,7 +19,7 @@ if TYPE_CHECKING:  # the pipeline is imported when the command runs, so `heading
 def _print(res: ReplayResult) -> None:
     stdout.print(
         f"[bold]headingkit replay[/]: {res.samples} samples over {res.duration_s:.1f} s in {res.wall_s:.1f} s "
-        f"({res.samples_per_s:,.0f} samples/s) → {res.out}"
+        f"({res.samples_per_s:,.0f} samples/s)"
     )
     labels = {
         "new_vs_old": "new − old heading",
@@ -34,6 +35,10 @@ def _print(res: ReplayResult) -> None:
             )
     for note in res.notes:
         stdout.print(f"  note: {note}")
+    if res.health is not None:
+        stdout.print(f"  {res.health.line()}", highlight=False, markup=False)
+        if res.health.diagnosis:
+            print_warning(res.health.diagnosis)
     if res.calibration_events:
         stdout.print(f"  online calibration events {res.calibration_events}")
 
@@ -43,9 +48,11 @@ def register(app: typer.Typer) -> None:
 
     @app.command("replay")
     def replay_command(
-        logs: Annotated[list[Path], typer.Argument(help="MCAP recordings of one drive (or CAN logs).")],
-        vehicle: Annotated[Path, typer.Option(help="Vehicle config TOML.")],
-        out: Annotated[Path, typer.Option(help="New MCAP file to write (never overwritten).")],
+        logs: Annotated[
+            list[Path], typer.Argument(help="MCAP recordings of one drive (or CAN logs).", exists=True, dir_okay=False)
+        ],
+        vehicle: Annotated[Path, typer.Option(help="Vehicle config TOML.", exists=True, dir_okay=False)],
+        out: Annotated[Path, typer.Option(help="MCAP file to write (an existing one only with --force).")],
         calibration: Annotated[
             Path | None, typer.Option(help="Calibration TOML to replay with (default: the vehicle's).")
         ] = None,
@@ -60,9 +67,13 @@ def register(app: typer.Typer) -> None:
                 "are usable). The output is the same either way.",
             ),
         ] = None,
+        force: Annotated[bool, typer.Option("--force", help="Replace an existing --out file.")] = False,
         json_out: Annotated[bool, typer.Option("--json", help="Print the result as JSON.")] = False,
     ) -> None:
         """Re-run every derived topic of a recording through the pipeline; print heading change statistics."""
+        if any(p.resolve() == out.resolve() for p in logs):
+            raise InputError(f"--out {out} is one of the inputs; refusing to overwrite it")
+        check_output_file(out, force=force, option="--out", suffixes=(".mcap",))
         from headingkit.calibration import Calibration
         from headingkit.config import load_config
         from headingkit.offline import replay
@@ -85,9 +96,10 @@ def register(app: typer.Typer) -> None:
         )
         with Progress(*columns, console=stderr, disable=json_out, transient=True) as bar:
             task = bar.add_task("replay", total=1.0)
-            res = replay(logs, config, cal, out, recalibration=recalibrate, parallel=parallel,
+            res = replay(logs, config, cal, out, recalibration=recalibrate, parallel=parallel, force=force,
                          progress=lambda f: bar.update(task, completed=f))  # fmt: skip
         if json_out:
             print_json(res.to_dict())
             return
         _print(res)
+        print_fact(f"wrote {res.out}")

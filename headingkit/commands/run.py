@@ -14,7 +14,7 @@ from rich.markup import escape
 from rich.table import Table
 
 from headingkit.canbus.logfiles import LOG_SUFFIXES
-from headingkit.commands._console import print_json, stderr, stdout
+from headingkit.commands._console import print_fact, print_json, print_warning, stderr, stdout
 from headingkit.errors import InputError
 from headingkit.simulation.scenarios import SCENARIOS
 from headingkit.vehicle import DEFAULT_SIM_VEHICLE
@@ -27,7 +27,7 @@ if TYPE_CHECKING:  # the stages are imported when a command runs, so `headingkit
     from headingkit.sources import Mode
 
 
-def _status_table(pipeline: Pipeline, source: CanSource, recorder: Recorder | None) -> Table:
+def _status_table(pipeline: Pipeline, source: CanSource, recorder: Recorder | None, clock: _Clock) -> Table:
     last = pipeline.last
     st = source.status()
     table = Table(show_header=False, box=None, pad_edge=False)
@@ -52,6 +52,7 @@ def _status_table(pipeline: Pipeline, source: CanSource, recorder: Recorder | No
     if stale:
         source_text += f"  [yellow]stale: {escape(', '.join(stale))}[/]"
     table.add_row("source", source_text)
+    table.add_row("time", clock.text())
     table.add_row("recording", str(recorder.path) if recorder is not None and recorder.path else "off")
     return table
 
@@ -77,6 +78,7 @@ def _print_summary(summary: SessionSummary, pipeline: Pipeline, *, as_json: bool
         "calibration_events": summary.calibration_events,
         "recalibration_state": summary.final_state,
         "stopped_by": summary.stopped_by,
+        "health": None if summary.health is None else summary.health.to_dict(),
         "last": pipeline.last,
     }
     if as_json:
@@ -96,8 +98,12 @@ def _print_summary(summary: SessionSummary, pipeline: Pipeline, *, as_json: bool
     stdout.print(f"  frames {payload['frames']}, rejected {rejects or 'none'}")
     if summary.calibration_events:
         stdout.print(f"  calibration events {summary.calibration_events}; state {summary.final_state}")
+    if summary.health is not None and summary.samples:
+        stdout.print(f"  {summary.health.line()}", highlight=False, markup=False)
+        if summary.health.diagnosis:
+            print_warning(summary.health.diagnosis)
     for path in summary.recordings:
-        stdout.print(f"  recorded {path}")
+        print_fact(f"recorded {path}")
 
 
 def register(app: typer.Typer) -> None:
@@ -157,6 +163,7 @@ def register(app: typer.Typer) -> None:
                 "latency, ms; 10-1000).",
             ),
         ] = 100.0,
+        force: Annotated[bool, typer.Option("--force", help="Replace an existing --can-log file.")] = False,
         quiet: Annotated[bool, typer.Option(help="No live status display.")] = False,
         json_out: Annotated[bool, typer.Option("--json", help="Print the closing summary as JSON.")] = False,
     ) -> None:
@@ -172,7 +179,7 @@ def register(app: typer.Typer) -> None:
             vehicle = default_sim_vehicle()
         plan = SessionPlan(
             mode=mode, config=load_config(vehicle), record=record, log_dir=log_dir, can_log=can_log,
-            recalibrate=recalibrate, persist=persist, realtime=realtime, block_ms=block_ms,
+            recalibrate=recalibrate, persist=persist, realtime=realtime, block_ms=block_ms, force=force,
             max_duration_s=None if simulate_ else duration,
         )  # fmt: skip
         outcome = run_plan(plan, display=None if quiet or json_out or not sys.stderr.isatty() else _live_status)
@@ -213,18 +220,42 @@ def _flag(mode: Mode) -> str:
 
 
 @contextlib.contextmanager
-def _live_status(pipeline: Pipeline, source: CanSource, recorder: Recorder | None) -> Iterator[BlockHook]:
+def _live_status(
+    pipeline: Pipeline, source: CanSource, recorder: Recorder | None, total_s: float | None
+) -> Iterator[BlockHook]:
     """The live status table on stderr, refreshed at most 4 times a second while the session runs."""
     from rich.live import Live
 
-    last_refresh = [0.0]
-    with Live(_status_table(pipeline, source, recorder), console=stderr, refresh_per_second=4) as live:
+    clock = _Clock(total_s)
+    with Live(_status_table(pipeline, source, recorder, clock), console=stderr, refresh_per_second=4) as live:
 
-        def on_block(_out: BlockOutput, src: CanSource) -> None:
+        def on_block(out: BlockOutput, src: CanSource) -> None:
+            clock.seen(out)
             now = time.monotonic()
-            if now - last_refresh[0] >= 0.25:
-                last_refresh[0] = now
-                live.update(_status_table(pipeline, src, recorder))
+            if now - clock.refreshed >= 0.25:
+                clock.refreshed = now
+                live.update(_status_table(pipeline, src, recorder, clock))
 
         yield on_block
-        live.update(_status_table(pipeline, source, recorder))
+        live.update(_status_table(pipeline, source, recorder, clock))
+
+
+class _Clock:
+    """Vehicle time seen so far (of ``total_s`` when known) and wall time, for the status's ``time`` row."""
+
+    def __init__(self, total_s: float | None) -> None:
+        self.total_s = total_s
+        self.wall0 = time.monotonic()
+        self.refreshed = 0.0
+        self.t_first: float | None = None
+        self.t_last: float | None = None
+
+    def seen(self, out: BlockOutput) -> None:
+        if len(out.t):
+            self.t_first = float(out.t[0]) if self.t_first is None else self.t_first
+            self.t_last = float(out.t[-1])
+
+    def text(self) -> str:
+        done = 0.0 if self.t_first is None or self.t_last is None else self.t_last - self.t_first
+        of = f" of {self.total_s:.0f} s ({100 * done / self.total_s:.0f} %)" if self.total_s else ""
+        return f"{done:.1f} s of data{of}, {time.monotonic() - self.wall0:.0f} s elapsed"

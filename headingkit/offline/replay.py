@@ -21,6 +21,7 @@ import contextlib
 import os
 import shutil
 import signal
+import stat
 import tempfile
 import threading
 import time
@@ -35,7 +36,7 @@ from headingkit.calibration import Calibration
 from headingkit.canbus import ImuDecoder, frames_to_columns, read_log
 from headingkit.config import VehicleConfig
 from headingkit.conventions import wrap_180
-from headingkit.errors import InputError, RecordingError
+from headingkit.errors import InputError, OutputExistsError, RecordingError
 from headingkit.offline.data import _classify, gnss_fixes
 from headingkit.offline.replay_files import (
     COPIED_TOPICS,
@@ -45,11 +46,12 @@ from headingkit.offline.replay_files import (
     open_file_side,
     progress_fraction,
 )
+from headingkit.outputs import check_output_file, new_file_mode
 from headingkit.recording import Recorder, RecordingSettings
 from headingkit.recording.sink import RecordSink
 
 if TYPE_CHECKING:  # imported when the pipeline is built: a worker starting meanwhile overlaps the import
-    from headingkit.pipeline import Pipeline
+    from headingkit.pipeline import Health, Pipeline
 
 __all__ = ["COPIED_TOPICS", "ReplayResult", "heading_stats", "replay"]
 
@@ -79,6 +81,7 @@ class ReplayResult:
     stats: dict[str, dict[str, float]] = field(default_factory=dict)
     calibration_events: dict[str, int] = field(default_factory=dict)
     notes: list[str] = field(default_factory=list)
+    health: Health | None = None
 
     @property
     def samples_per_s(self) -> float:
@@ -100,6 +103,7 @@ class ReplayResult:
             "heading": self.stats,
             "calibration_events": self.calibration_events,
             "notes": self.notes,
+            "health": None if self.health is None else self.health.to_dict(),
         }
 
 
@@ -119,17 +123,14 @@ def heading_stats(diff_deg: np.ndarray) -> dict[str, float]:
     }
 
 
-def _check_output(out: Path, inputs: list[Path]) -> None:
-    if out.suffix.lower() != ".mcap":
-        raise InputError(f"--out {out}: the replay output must be an .mcap file")
-    if out.exists():
-        raise InputError(f"--out {out} already exists; refusing to overwrite it (choose another name)")
-    if not out.parent.is_dir():
-        raise InputError(f"--out {out}: directory {out.parent} does not exist")
+def check_replay_output(out: Path, inputs: list[Path], *, force: bool = False) -> None:
+    """The output policy for a replay's ``--out`` (:func:`headingkit.outputs.check_output_file`), and never one of
+    the inputs, even with ``force``."""
     resolved = out.resolve()
     for p in inputs:
         if p.resolve() == resolved:
             raise InputError(f"--out {out} is one of the inputs; refusing to overwrite it")
+    check_output_file(out, force=force, option="--out", suffixes=(".mcap",))
 
 
 def replay(
@@ -142,18 +143,20 @@ def replay(
     progress: ProgressCallback | None = None,
     block_samples: int = BLOCK_SAMPLES,
     parallel: bool | None = None,
+    force: bool = False,
 ) -> ReplayResult:
     """Re-run ``paths`` (MCAP recordings of one drive, or CAN logs) through the pipeline into ``out``.
 
     Args:
         paths: the drive's files (several MCAP files, the last possibly truncated; or CAN logs).
         config: the vehicle. calibration: the calibration to replay with (body frame).
-        out: new ``.mcap`` file (must not exist).
+        out: the ``.mcap`` file to write (an existing one only with ``force``; never an input).
         recalibration: online recalibration on/off (None: as configured).
         progress: called with the fraction of data time done, 0..1.
         block_samples: samples per pipeline block.
         parallel: MCAP inputs: read and write the files in a worker process (None: when ≥ 2 cores are usable;
             the output is the same either way). CAN logs are replayed in this process.
+        force: replace an existing ``out`` (it keeps its permissions).
 
     Raises:
         InputError: bad output path or no IMU samples. SourceError: an unreadable input.
@@ -163,7 +166,7 @@ def replay(
         raise InputError("no log given")
     out_path = Path(out)
     kind = _classify(files)
-    _check_output(out_path, files)
+    check_replay_output(out_path, files, force=force)
     tmp_dir = Path(tempfile.mkdtemp(prefix=f".{out_path.stem}.", dir=out_path.parent))
     result = ReplayResult(out=out_path)
     wall0, cpu0 = time.perf_counter(), time.process_time()
@@ -175,14 +178,7 @@ def replay(
                 raise InputError(f"no IMU samples in {', '.join(map(str, files))}")
             if len(written) != 1:
                 raise RecordingError(f"replay produced {len(written)} files instead of one")
-            try:
-                os.link(written[0], out_path)  # fails if out appeared meanwhile: never overwrite
-            except FileExistsError as err:
-                raise InputError(f"--out {out_path} appeared during the replay; not overwritten") from err
-            except OSError:
-                if out_path.exists():
-                    raise InputError(f"--out {out_path} appeared during the replay; not overwritten") from None
-                os.replace(written[0], out_path)
+            _publish(written[0], out_path, force=force)
     finally:
         shutil.rmtree(tmp_dir, ignore_errors=True)
     result.wall_s = time.perf_counter() - wall0
@@ -190,6 +186,29 @@ def replay(
     if progress is not None:
         progress(1.0)
     return result
+
+
+def _publish(made: Path, out: Path, *, force: bool) -> None:
+    """Move the finished recording to ``out``: with ``force`` replacing it (its mode kept); without, an ``out`` that
+    appeared during the replay is never overwritten."""
+    if force:
+        _replace_keeping_mode(made, out)
+        return
+    appeared = OutputExistsError(f"--out {out} appeared during the replay; not overwritten (use --force)")
+    try:
+        os.link(made, out)  # fails if out exists
+    except FileExistsError as err:
+        raise appeared from err
+    except OSError:  # a file system without hard links
+        if out.exists():
+            raise appeared from None
+        _replace_keeping_mode(made, out)
+
+
+def _replace_keeping_mode(made: Path, out: Path) -> None:
+    """Move the finished recording onto ``out``: the mode of the file it replaces, or the umask's for a new one."""
+    os.chmod(made, stat.S_IMODE(out.stat().st_mode) if out.exists() else new_file_mode())
+    os.replace(made, out)
 
 
 @dataclass(frozen=True, slots=True)
@@ -242,6 +261,7 @@ def _run_mcap(job: _Job, result: ReplayResult, parallel: bool | None) -> list[Pa
         side.abort()
         raise
     result.calibration_events = dict(pipeline.counters.events)
+    result.health = pipeline.counters.health()
     result.copied = done.copied
     result.notes.extend(done.notes)
     result.time_s.update({f"files: {k}": v for k, v in done.time_s.items()})
@@ -311,6 +331,7 @@ def _run_can(job: _Job, result: ReplayResult) -> list[Path]:
         pipeline = job.pipeline(rec)
         _replay_can(job.files, config, pipeline, rec, result, job.progress, job.block_samples)
         result.calibration_events = dict(pipeline.counters.events)
+        result.health = pipeline.counters.health()
     return rec.paths
 
 
