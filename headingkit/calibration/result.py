@@ -32,16 +32,11 @@ import numpy as np
 import tomli_w
 from numpy.typing import ArrayLike
 
+from headingkit.calibration.models import MODELS
 from headingkit.conventions import MAG_UNITS_UT, PLAUSIBLE_EARTH_FIELD_UT, FloatArray
 from headingkit.errors import ConfigError, InputError
 from headingkit.outputs import write_text
 from headingkit.ranges import check_range
-
-MODELS = ("identity", "offset", "diag", "full", "planar", "ground")
-"""Every model name a calibration can carry."""
-
-FIT_MODELS = ("auto", "offset", "diag", "full", "planar", "ground")
-"""Model names accepted by :func:`headingkit.calibration.fit` (``auto`` chooses)."""
 
 _REQUIRED = (
     "soft_iron",

@@ -10,11 +10,13 @@ from __future__ import annotations
 import os
 from collections.abc import Iterable, Iterator
 from pathlib import Path
-
-import can
+from typing import TYPE_CHECKING
 
 from headingkit.errors import SourceError
 from headingkit.outputs import check_output_file, replacing
+
+if TYPE_CHECKING:  # python-can is imported when a log is read or written: `headingkit --help` starts fast
+    import can
 
 LOG_SUFFIXES: tuple[str, ...] = (".asc", ".blf", ".log", ".trc", ".csv")
 """CAN log formats headingkit reads and writes (by file suffix)."""
@@ -44,6 +46,8 @@ def _iterate(p: Path) -> Iterator[can.Message]:
         with p.open("rb") as fh:
             if fh.read(4) != b"LOGG":
                 raise SourceError(f"CAN log {p} is not a BLF file (no 'LOGG' signature)")
+    import can
+
     try:
         reader = can.LogReader(p)
     except Exception as err:  # python-can raises ValueError/OSError/format errors
@@ -71,6 +75,8 @@ def write_log(path: str | os.PathLike[str], messages: Iterable[can.Message], *, 
     p = Path(path)
     _check_suffix(p)
     check_output_file(p, force=overwrite, option="CAN log")
+    import can
+
     count = 0
     with replacing(p) as tmp:
         with can.Logger(tmp) as logger:

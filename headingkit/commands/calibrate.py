@@ -7,17 +7,18 @@ import io
 from pathlib import Path
 from typing import TYPE_CHECKING, Annotated, Any
 
-import numpy as np
 import typer
 
-from headingkit.calibration.result import FIT_MODELS
+from headingkit.calibration.models import FIT_MODELS
 from headingkit.commands._console import Rows, print_fact, print_json, print_rows, print_warning, stderr, stdout
-from headingkit.conventions import FloatArray, quat_to_euler
 from headingkit.errors import ConfigError, InputError
 from headingkit.outputs import check_output_file, replacing
 
-if TYPE_CHECKING:  # the fit (scipy) is imported when the command runs, so `headingkit --help` starts fast
+if TYPE_CHECKING:
     from headingkit.calibration import Calibration
+    from headingkit.conventions import (
+        FloatArray,  # the fit (scipy) is imported when the command runs, so `headingkit --help` starts fast
+    )
 
 #: Plausible earth-field strength per unit label; ``raw`` skips the check.
 PLAUSIBLE_FIELD: dict[str, tuple[float, ...]] = {
@@ -40,6 +41,8 @@ def read_samples_csv(path: Path) -> tuple[FloatArray, FloatArray | None]:
     Empty cells and ``nan``/``inf`` become non-finite values (dropped and counted by the fit); text that is not a
     number, a missing column or a row of the wrong length is an :class:`InputError` naming file and line.
     """
+    import numpy as np
+
     try:
         text = path.read_text(encoding="utf-8-sig")
     except (OSError, UnicodeDecodeError) as err:
@@ -94,6 +97,8 @@ def print_summary(
     cal: Calibration, *, out: Path | None, plot: Path | None = None, extra: dict[str, Any] | None = None
 ) -> None:
     """Readable summary on stdout (a table on a terminal); ``wrote …`` facts on stderr."""
+    import numpy as np
+
     unit = f" {cal.units}" if cal.units else ""
     table = Rows()
     table.add_row("model", f"{cal.model}  ({cal.reason})")
@@ -121,6 +126,8 @@ def print_summary(
 
 
 def _demo(seed: int) -> tuple[FloatArray, FloatArray, float, float, dict[str, Any]]:
+    import numpy as np
+
     from headingkit.calibration.sampling import SEED_SOFT_IRON, sample_static
     from headingkit.fusion.wmm import earth_field
 
@@ -145,10 +152,11 @@ def _demo(seed: int) -> tuple[FloatArray, FloatArray, float, float, dict[str, An
 
 
 def _demo_heading_check(cal: Calibration, h: float, dip: float) -> float:
-    from headingkit.calibration.sampling import SEED_SOFT_IRON, sample_static, tilt_heading_deg
-
     """Max heading error (deg) of the demo calibration on the seed's grid (roll, pitch ∈ {0, 30}², 36 headings)."""
-    from headingkit.conventions import quat_from_euler, quat_to_matrix
+    import numpy as np
+
+    from headingkit.calibration.sampling import SEED_SOFT_IRON, sample_static, tilt_heading_deg
+    from headingkit.conventions import quat_from_euler, quat_to_euler, quat_to_matrix
 
     grid = np.array([(r, p, y) for r in (0.0, 30.0) for p in (0.0, 30.0) for y in range(0, 360, 10)], dtype=float)
     rad = np.radians(grid)
@@ -200,6 +208,8 @@ def register(app: typer.Typer) -> None:
             check_output_file(out, force=force, option="--out", suffixes=(".toml",))
         if plot is not None:
             check_output_file(plot, force=force, option="--plot", suffixes=(".png",))
+        import numpy as np
+
         from headingkit.calibration import FitSettings, fit
 
         if model not in FIT_MODELS:

@@ -6,7 +6,6 @@ from datetime import UTC, datetime
 from pathlib import Path
 from typing import Annotated
 
-import numpy as np
 import typer
 
 from headingkit.commands._console import print_fact, print_json, print_table, print_warning, stderr, stdout
@@ -107,6 +106,8 @@ def plot_command(
 ) -> None:
     """Heading over time (and its error vs truth when recorded), σ, field rejections, residual and calibration
     events as one PNG."""
+    import numpy as np
+
     from headingkit.offline.timeline import load_timeline, plot_timeline
 
     check_output_file(out, force=force, option="--out", suffixes=(".png",))

@@ -9,8 +9,7 @@ import typer
 
 from headingkit.commands._console import Rows, print_fact, print_json, print_rows, print_warning, stdout
 from headingkit.errors import CalibrationError, ConfigError, InputError
-from headingkit.offline.models import OFFLINE_MODELS
-from headingkit.offline.select import FIELDS
+from headingkit.offline.models import FIELDS, OFFLINE_MODELS
 from headingkit.outputs import check_output_file, replacing
 
 if TYPE_CHECKING:  # the fits are imported when the command runs, so `headingkit --help` starts fast

@@ -16,8 +16,7 @@ from rich.table import Table
 from headingkit.canbus.logfiles import LOG_SUFFIXES
 from headingkit.commands._console import print_fact, print_json, print_warning, stderr, stdout
 from headingkit.errors import InputError
-from headingkit.simulation.scenarios import SCENARIOS
-from headingkit.vehicle import DEFAULT_SIM_VEHICLE
+from headingkit.simulation.catalog import SCENARIOS
 
 if TYPE_CHECKING:  # the stages are imported when a command runs, so `headingkit --help` starts fast
     from headingkit.canbus import CanSource
@@ -122,7 +121,8 @@ def register(app: typer.Typer) -> None:
             bool, typer.Option("--simulate", help="Run the built-in simulated vehicle over a virtual CAN bus.")
         ] = False,
         vehicle: Annotated[
-            Path | None, typer.Option(help=f"Vehicle config TOML (default with --simulate: {DEFAULT_SIM_VEHICLE}).")
+            Path | None,
+            typer.Option(help="Vehicle config TOML (default with --simulate: the built-in configs/simulated.toml)."),
         ] = None,
         interface: Annotated[
             str | None, typer.Option(help="python-can interface, overriding the config (socketcan, virtual, ...).")

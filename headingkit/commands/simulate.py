@@ -6,16 +6,17 @@ import csv
 from pathlib import Path
 from typing import TYPE_CHECKING, Annotated
 
-import numpy as np
 import typer
 
 from headingkit.canbus.logfiles import LOG_SUFFIXES
 from headingkit.commands._console import print_fact, print_json
 from headingkit.errors import InputError
 from headingkit.outputs import check_output_file, replacing
-from headingkit.simulation.scenarios import SCENARIOS
+from headingkit.simulation.catalog import SCENARIOS
 
 if TYPE_CHECKING:  # the simulator and CAN encoders are imported when the command runs: a fast `--help`
+    import numpy as np
+
     from headingkit.canbus import CanSettings
     from headingkit.simulation import SimulatedDrive
     from headingkit.sources import Simulation
@@ -54,6 +55,8 @@ def _write_csv(path: Path, header: tuple[str, ...], data: np.ndarray) -> None:
 
 def sensor_table(drive: SimulatedDrive) -> np.ndarray:
     """(N, 11) array in :data:`CSV_COLUMNS` order, plus the :data:`GNSS_COLUMNS` (NaN between fixes) with GNSS."""
+    import numpy as np
+
     table = np.column_stack([drive.mag, drive.acc, drive.gyr, drive.t, drive.speed_mps])
     g = drive.gnss
     if g is None:
@@ -66,6 +69,8 @@ def sensor_table(drive: SimulatedDrive) -> np.ndarray:
 
 def truth_table(drive: SimulatedDrive) -> np.ndarray:
     """(N, 13) array in :data:`TRUTH_COLUMNS` order."""
+    import numpy as np
+
     return np.column_stack(
         [
             drive.t,

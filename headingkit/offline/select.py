@@ -23,29 +23,13 @@ import numpy as np
 
 from headingkit.conventions import STANDARD_GRAVITY
 from headingkit.errors import InputError
+from headingkit.offline.models import FIELDS
 
 if TYPE_CHECKING:
     from headingkit.offline.data import DriveData
 
 __all__ = ["FIELDS", "evaluate", "field_values", "parse_time", "select_samples", "time_mask"]
 
-FIELDS: dict[str, str] = {
-    "t": "time since the start of the drive, s",
-    "speed_mps": "forward speed, m/s (wheel speed on /imu/raw, else /truth/pose)",
-    "gyro_norm": "angular rate norm, rad/s",
-    "gyro_norm_dps": "angular rate norm, deg/s",
-    "yaw_rate_dps": "angular rate about the body z axis, deg/s",
-    "acc_norm": "specific force norm, m/s²",
-    "acc_dev": "|specific force| − g, m/s²",
-    "mag_norm": "raw field norm, µT",
-    "at_rest": "the EKF's at-rest flag (logged /heading), bool",
-    "moving": "not at_rest, bool",
-    "roll_deg": "roll, deg (logged attitude)",
-    "pitch_deg": "pitch, deg (logged attitude)",
-    "tilt_deg": "tilt from level, deg (logged attitude, else from the accelerometer)",
-    "heading_deg": "magnetic heading, deg (logged attitude)",
-}
-"""Per-sample fields an expression may use, with their meaning and unit."""
 
 _FUNCS: dict[str, Callable[..., np.ndarray]] = {"abs": np.abs, "min": np.minimum, "max": np.maximum}
 _BINOPS: dict[type[ast.operator], Callable[[Any, Any], np.ndarray]] = {

@@ -9,17 +9,9 @@ and the truth behind them. :mod:`headingkit.canbus.emitter` turns one into CAN f
 ((12001, 3), (12001, 3), (12001, 3))
 """
 
-from headingkit.simulation.drive import SimulatedDrive
-from headingkit.simulation.events import MagEvent
-from headingkit.simulation.scenarios import (
-    DEFAULT_DECIMAL_YEAR,
-    DEFAULT_DURATION_S,
-    DEFAULT_LOCATION,
-    SCENARIOS,
-    simulate,
-    vehicle_errors,
-)
-from headingkit.simulation.sensors import SensorErrors
+from typing import TYPE_CHECKING
+
+from headingkit._lazy import lazy_exports
 
 __all__ = [
     "DEFAULT_DECIMAL_YEAR",
@@ -32,3 +24,25 @@ __all__ = [
     "simulate",
     "vehicle_errors",
 ]
+
+if TYPE_CHECKING:
+    from headingkit.simulation.catalog import DEFAULT_DECIMAL_YEAR, DEFAULT_DURATION_S, DEFAULT_LOCATION, SCENARIOS
+    from headingkit.simulation.drive import SimulatedDrive
+    from headingkit.simulation.events import MagEvent
+    from headingkit.simulation.scenarios import simulate, vehicle_errors
+    from headingkit.simulation.sensors import SensorErrors
+
+__getattr__ = lazy_exports(
+    __name__,
+    {
+        "DEFAULT_DECIMAL_YEAR": "catalog",
+        "DEFAULT_DURATION_S": "catalog",
+        "DEFAULT_LOCATION": "catalog",
+        "SCENARIOS": "catalog",
+        "SimulatedDrive": "drive",
+        "MagEvent": "events",
+        "simulate": "scenarios",
+        "vehicle_errors": "scenarios",
+        "SensorErrors": "sensors",
+    },
+)

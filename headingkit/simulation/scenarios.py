@@ -33,6 +33,7 @@ import numpy as np
 from headingkit.conventions import FloatArray, quat_normalize, rotation_z, wrap_360, wrap_pi
 from headingkit.errors import ConfigError
 from headingkit.fusion.wmm import EarthField, earth_field
+from headingkit.simulation.catalog import DEFAULT_DECIMAL_YEAR, DEFAULT_DURATION_S, DEFAULT_LOCATION, SCENARIOS
 from headingkit.simulation.drive import SimulatedDrive
 from headingkit.simulation.events import MagEvent, apply_events
 from headingkit.simulation.gnss import simulate_gnss
@@ -45,23 +46,6 @@ from headingkit.simulation.sensors import (
     measure_gyro,
     measure_mag,
 )
-
-DEFAULT_LOCATION = (52.52, 13.40, 34.0)
-"""Berlin: latitude, longitude (deg), altitude (m)."""
-DEFAULT_DECIMAL_YEAR = 2026.5
-"""Fixed WMM epoch so simulations are deterministic."""
-
-DEFAULT_DURATION_S: dict[str, float] = {
-    "drive": 120.0,
-    "hard-iron-change": 600.0,
-    "transient-disturbances": 600.0,
-    "disturbance": 120.0,
-    "tumble": 120.0,
-    "ground-calibration": 240.0,
-    "mounting-error": 300.0,
-    "fast-laps": 240.0,
-}
-SCENARIOS: tuple[str, ...] = tuple(DEFAULT_DURATION_S)
 
 MOUNTING_ERROR_DEG = 3.0
 """Yaw of the true IMU mounting relative to the given one in the ``mounting-error`` scenario, deg."""

@@ -70,7 +70,7 @@ def test_info_on_cut_file_warns_and_repair_writes_a_finished_copy(recorded, tmp_
     assert "UNFINISHED" in out and "logs repair" in err
     code, out, err = _main(["logs", "repair", str(cut), "--out", str(tmp_path / "fixed.mcap")], capsys)
     assert code == 0, err
-    assert "wrote" in out
+    assert "wrote" in err  # one-line facts go to stderr (issue 14)
     fixed = info(tmp_path / "fixed.mcap")
     assert fixed.finished and fixed.message_count == salvage(cut).report.messages > 0
     code, _, err = _main(["logs", "repair", str(cut), "--out", str(tmp_path / "fixed.mcap")], capsys)
