@@ -20,15 +20,16 @@ __all__ = ["FIT_MODELS", "MODELS", "Calibration", "CalibrationError", "FitSettin
 
 if TYPE_CHECKING:
     from headingkit.calibration.fitting import FitSettings, fit
-    from headingkit.calibration.result import FIT_MODELS, MODELS, Calibration
+    from headingkit.calibration.models import FIT_MODELS, MODELS
+    from headingkit.calibration.result import Calibration
 
 __getattr__ = lazy_exports(
     __name__,
     {
-        "FIT_MODELS": "result",
+        "FIT_MODELS": "models",
         "FitSettings": "fitting",
         "fit": "fitting",
-        "MODELS": "result",
+        "MODELS": "models",
         "Calibration": "result",
     },
 )
