@@ -21,8 +21,8 @@ from headingkit.calibration.alignment import estimate_alignment
 from headingkit.calibration.coverage import coverage, spread
 from headingkit.calibration.ellipsoid import fit_ellipsoid, lower_triangular_root
 from headingkit.calibration.ground import PlanarFit, fit_ground, fit_planar, ground_unpack
-from headingkit.calibration.refine import Refined, refine, robust_sigma, unpack
 from headingkit.calibration.models import FIT_MODELS
+from headingkit.calibration.refine import Refined, refine, robust_sigma, unpack
 from headingkit.calibration.result import Calibration, suggest_units
 from headingkit.conventions import MAG_UNITS_UT, FloatArray
 from headingkit.errors import CalibrationError, ConfigError, InputError
