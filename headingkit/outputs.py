@@ -61,11 +61,11 @@ def check_output_file(
         OutputError: a wrong suffix, the path is a directory, its directory does not exist or cannot be written.
     """
     p = Path(path)
+    if p.is_dir():
+        raise OutputError(f"{option} {p} is a directory; give a file name")
     if suffixes and p.suffix.lower() not in suffixes:
         wanted = ", ".join(dict.fromkeys(suffixes))
         raise OutputError(f"{option} {p}: unsupported {kind} {p.suffix!r}; use one of {wanted}")
-    if p.is_dir():
-        raise OutputError(f"{option} {p} is a directory; give a file name")
     parent = p.parent
     if not parent.exists():
         raise OutputError(f"{option} {p}: directory {parent} does not exist")

@@ -358,7 +358,8 @@ def check_plan_outputs(plan: SessionPlan) -> None:
             plan.can_log, force=plan.force, option="--can-log", suffixes=LOG_SUFFIXES, kind="CAN log format"
         )
     if plan.record:
-        check_output_dir(plan.log_dir or Path(plan.config.recording.directory), option="--log-dir")
+        # created by the recorder once the session starts
+        check_output_dir(plan.log_dir or Path(plan.config.recording.directory), option="--log-dir", create=False)
 
 
 def run_plan(plan: SessionPlan, *, display: Display | None = None) -> SessionOutcome:
