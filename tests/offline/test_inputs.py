@@ -122,11 +122,11 @@ def test_bad_input_named_reason_calibration_untouched(tmp_path, vehicle_copy, ca
     assert not list(vehicle_copy.calibration.parent.glob("vehicle.cal.*.toml"))  # no backup: nothing replaced
 
 
-def test_replay_never_overwrites(tmp_path, good_drive, cli) -> None:
+def test_replay_never_overwrites_without_force(tmp_path, good_drive, cli) -> None:
     out = tmp_path / "exists.mcap"
     out.write_bytes(b"precious")
     res = cli("replay", *map(str, good_drive.logs), "--vehicle", str(good_drive.config), "--out", str(out))
-    assert res.returncode == 2 and "refusing to overwrite" in res.stderr
+    assert res.returncode == 6 and "refusing to overwrite" in res.stderr  # the one "already exists" code
     assert out.read_bytes() == b"precious"
     inp = good_drive.logs[0]
     size = inp.stat().st_size

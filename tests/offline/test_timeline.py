@@ -44,7 +44,7 @@ def test_logs_plot_writes_a_png_and_refuses_to_overwrite(disturbed_drive: Path, 
     assert proc.returncode == 0, proc.stderr
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert png.stat().st_size > 50_000  # four panels of lines, not an empty canvas
-    assert "RMSE vs truth" in proc.stdout
+    assert "RMSE vs truth" in proc.stderr  # a one-line fact: on stderr
     again = cli("logs", "plot", str(disturbed_drive), "--out", str(png))
     assert again.returncode != 0 and "refusing to overwrite" in " ".join(again.stderr.split())
 
