@@ -247,3 +247,13 @@ def test_units_conversion_is_exact_both_ways() -> None:
     assert np.allclose(back.hard_iron, cal.hard_iron) and np.isclose(back.field_strength, cal.field_strength)
     raw = np.array([[10.0, -20.0, 40.0]])
     assert np.allclose(cal.in_units("G").apply(raw / 100.0) * 100.0, cal.apply(raw))
+
+
+# ------------------------------------------------------------------------------------------------ item 9
+def test_9_piped_output_is_not_wrapped(cli: Any) -> None:
+    res = cli("calibrate", "--demo")
+    assert res.returncode == 0, res.stderr
+    long_lines = [ln for ln in res.stdout.splitlines() if len(ln) > 80]
+    assert long_lines, "the demo summary has lines longer than 80 columns"
+    assert any(ln.startswith("demo: ") and "noise 0.15 µT" in ln for ln in long_lines)  # one line, not wrapped
+    assert "│" not in res.stdout and "┃" not in res.stdout  # no table borders when piped

@@ -4,27 +4,18 @@ work and without touching anything; ``--force`` replaces the file."""
 
 from __future__ import annotations
 
-import contextlib
-import io
 from pathlib import Path
 
 import pytest
-
-from headingkit.cli import main
+from conftest import run_cli
 
 ROOT = Path(__file__).resolve().parents[2]
 SIM_VEHICLE = ROOT / "configs" / "simulated.toml"
 
 
 def _run(*args: str) -> tuple[int, str, str]:
-    out, err = io.StringIO(), io.StringIO()
-    code = 0
-    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
-        try:
-            main(list(args))
-        except SystemExit as exc:
-            code = exc.code if isinstance(exc.code, int) else (0 if exc.code is None else 1)
-    return code, out.getvalue(), err.getvalue()
+    res = run_cli(*args)
+    return res.returncode, res.stdout, res.stderr
 
 
 @pytest.fixture(scope="module")
