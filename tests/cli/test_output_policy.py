@@ -23,9 +23,9 @@ def _runner(cli: Any) -> Callable[..., tuple[int, str, str]]:
 
 
 @pytest.fixture(scope="module")
-def inputs(tmp_path_factory: pytest.TempPathFactory, cli_anywhere: Any) -> dict[str, Path]:
+def inputs(tmp_path_factory: pytest.TempPathFactory, cli_session: Any) -> dict[str, Path]:
     """A sensor CSV, a CAN log and an MCAP recording of a few seconds of the simulated van."""
-    _run = _runner(cli_anywhere)
+    _run = _runner(cli_session)
     d = tmp_path_factory.mktemp("inputs")
     assert _run("simulate", "--scenario", "tumble", "--duration", "30", "--out", str(d / "s.csv"))[0] == 0
     assert _run("simulate", "--duration", "3", "--out", str(d / "drive.log"))[0] == 0
@@ -76,9 +76,9 @@ def test_every_output_meets_the_same_policy(
     state: str,
     inputs: dict[str, Path],
     tmp_path: Path,
-    cli_anywhere: Any,
+    cli_session: Any,
 ) -> None:
-    _run = _runner(cli_anywhere)
+    _run = _runner(cli_session)
     if state == "missing directory":
         out = tmp_path / "nowhere" / f"out{suffix}"
         expected, code = f"{option} {out}: directory {out.parent} does not exist", 2
@@ -120,9 +120,9 @@ def test_an_output_directory_is_created_or_reused_and_only_our_files_replaced(tm
         check_output_dir(tmp_path / "afile")
 
 
-def test_every_command_that_writes_has_force(cli_anywhere: Any) -> None:
+def test_every_command_that_writes_has_force(cli_session: Any) -> None:
     """A new command that writes files is held to the policy too: each one here offers --force."""
-    _run = _runner(cli_anywhere)
+    _run = _runner(cli_session)
     for argv in (["calibrate"], ["recalibrate"], ["simulate"], ["replay"], ["logs", "plot"], ["logs", "repair"],
                  ["run"]):  # fmt: skip
         _, out, _ = _run(*argv, "--help")
