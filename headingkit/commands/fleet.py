@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import os
 import time
 import tomllib
 from pathlib import Path
@@ -15,6 +14,7 @@ from rich.table import Table
 from headingkit.commands._console import print_json, print_warning, stderr, stdout
 from headingkit.errors import ConfigError, InputError
 from headingkit.offline.models import ATTITUDE_SOURCES, OFFLINE_MODELS
+from headingkit.outputs import check_output_dir
 
 if TYPE_CHECKING:  # the fleet code is imported when a command runs, so `headingkit --help` starts fast
     from headingkit.config import VehicleConfig
@@ -50,16 +50,9 @@ def parse_since(text: str | None) -> int | None:
 
 
 def check_out_dir(out: Path) -> Path:
-    """The output directory policy, checked before any work: an existing path must be a directory, and the
-    directory (or the nearest existing parent, when it is to be created) must be writable."""
-    if out.exists() and not out.is_dir():
-        raise InputError(f"--out {out}: exists and is not a directory")
-    existing = out
-    while not existing.exists():
-        existing = existing.parent
-    if not existing.is_dir() or not os.access(existing, os.W_OK | os.X_OK):
-        raise InputError(f"--out {out}: {existing} is not a writable directory")
-    return out
+    """The output directory policy (:func:`headingkit.outputs.check_output_dir`), checked before any work: an
+    existing path must be a directory, and the directory (or its nearest existing parent) writable."""
+    return check_output_dir(out, option="--out", create=False)
 
 
 def vehicle_configs(directory: Path) -> dict[str, VehicleConfig]:

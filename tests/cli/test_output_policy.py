@@ -127,3 +127,16 @@ def test_every_command_that_writes_has_force(cli_session: Any) -> None:
                  ["run"]):  # fmt: skip
         _, out, _ = _run(*argv, "--help")
         assert "--force" in out, argv
+
+
+@pytest.mark.parametrize("sub", ["audit", "recalibrate"])
+def test_fleet_output_directories_meet_the_directory_policy(
+    sub: str, tmp_path: Path, cli_session: Any, inputs: dict[str, Path]
+) -> None:
+    """``fleet --out DIR`` is an output directory: a file there is refused before any work, the same words."""
+    afile = tmp_path / "report"
+    afile.write_text("the user's", encoding="utf-8")
+    res = cli_session("fleet", sub, str(inputs["mcap"].parent), "--out", str(afile))
+    assert res.returncode == 2
+    assert " ".join(res.stderr.split()) == f"error: --out {afile} exists and is not a directory"
+    assert afile.read_text(encoding="utf-8") == "the user's"

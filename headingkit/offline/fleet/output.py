@@ -14,12 +14,8 @@ half-written file and an interrupted run leaves the previous one intact.
 
 from __future__ import annotations
 
-import contextlib
 import datetime as _dt
 import json
-import os
-import tempfile
-from collections.abc import Iterator
 from dataclasses import asdict
 from pathlib import Path
 from typing import IO, Any
@@ -31,6 +27,7 @@ from headingkit.offline.fleet.engine import FleetResult, VehicleReport
 from headingkit.offline.fleet.fit import VehicleFit
 from headingkit.offline.fleet.settings import FleetSettings
 from headingkit.offline.fleet.summary import utc
+from headingkit.outputs import check_output_dir, replacing, write_bytes
 
 __all__ = ["SUMMARY_NAME", "fleet_summary", "plot_residual", "write_outputs"]
 
@@ -90,32 +87,6 @@ def fleet_summary(result: FleetResult, settings: FleetSettings, *, command: str)
 
 
 # ------------------------------------------------------------------------------------------------ files
-@contextlib.contextmanager
-def _replacing(path: Path) -> Iterator[IO[bytes]]:
-    """A temporary file beside ``path``, renamed over it when the block succeeds (removed when it fails)."""
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            yield fh
-        os.chmod(tmp, 0o666 & ~_umask())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
-
-def _umask() -> int:
-    mask = os.umask(0)
-    os.umask(mask)
-    return mask
-
-
-def _write_bytes(path: Path, data: bytes) -> Path:
-    with _replacing(path) as fh:
-        fh.write(data)
-    return path
-
-
 def calibration_file(fit: VehicleFit) -> str:
     """``<vehicle>/calibration.toml``: the ``[calibration]`` table ``headingkit calibrate`` writes, and in its
     ``[fit.fleet]`` table what the fleet fit was made from and how it did (residual before and after, % of H and µT)."""
@@ -141,20 +112,22 @@ def calibration_file(fit: VehicleFit) -> str:
 
 
 def write_outputs(result: FleetResult, settings: FleetSettings, directory: Path, *, command: str) -> list[Path]:
-    """Write ``summary.json`` and each vehicle's files into ``directory`` (created if missing); returns the paths."""
-    directory.mkdir(parents=True, exist_ok=True)
+    """Write ``summary.json`` and each vehicle's files into ``directory`` under the output policy
+    (:mod:`headingkit.outputs`: the directory created or reused, each file through a temporary file and a rename,
+    nothing else in it touched); returns the paths."""
+    check_output_dir(directory)
     written = []
     for name, report in sorted(result.vehicles.items()):
         vdir = directory / name
         vdir.mkdir(exist_ok=True)
         if report.fit is not None and report.fit.calibration is not None:
-            written.append(_write_bytes(vdir / CALIBRATION_NAME, calibration_file(report.fit).encode("utf-8")))
-        with _replacing(vdir / RESIDUAL_PLOT) as fh:
+            written.append(write_bytes(vdir / CALIBRATION_NAME, calibration_file(report.fit).encode("utf-8")))
+        with replacing(vdir / RESIDUAL_PLOT) as tmp, tmp.open("wb") as fh:
             plot_residual(report, settings, fh)
         written.append(vdir / RESIDUAL_PLOT)
     doc = fleet_summary(result, settings, command=command)
     text = json.dumps(doc, indent=2, sort_keys=True, allow_nan=False) + "\n"
-    written.append(_write_bytes(directory / SUMMARY_NAME, text.encode("utf-8")))
+    written.append(write_bytes(directory / SUMMARY_NAME, text.encode("utf-8")))
     return written
 
 
