@@ -53,6 +53,7 @@ class SessionSummary:
     t_last: float = float("nan")
     wall_s: float = 0.0
     recordings: list[str] = field(default_factory=list)
+    recording_problems: list[str] = field(default_factory=list)
     source_status: dict[str, Any] = field(default_factory=dict)
     calibration_events: dict[str, int] = field(default_factory=dict)
     final_state: RecalState = RecalState.OK
@@ -403,6 +404,13 @@ def run_plan(plan: SessionPlan, *, display: Display | None = None) -> SessionOut
                 recorder.close()
         if recorder is not None:
             summary.recordings = _kept_recordings(recorder.paths, summary)
+            st = recorder.status()
+            if st.faults:
+                summary.recording_problems.append(
+                    f"suspended {st.faults} time(s) by disk faults (last: {st.problem}); {st.dropped_messages} "
+                    f"message(s) not recorded; cut file(s), readable up to their last complete chunk: "
+                    + ", ".join(str(p) for p in st.cut_files)
+                )
     return SessionOutcome(summary, pipeline)
 
 

@@ -52,8 +52,20 @@ def _status_table(pipeline: Pipeline, source: CanSource, recorder: Recorder | No
         source_text += f"  [yellow]stale: {escape(', '.join(stale))}[/]"
     table.add_row("source", source_text)
     table.add_row("time", clock.text())
-    table.add_row("recording", str(recorder.path) if recorder is not None and recorder.path else "off")
+    table.add_row("recording", _recording_text(recorder))
     return table
+
+
+def _recording_text(recorder: Recorder | None) -> str:
+    if recorder is None:
+        return "off"
+    st = recorder.status()
+    if st.state == "suspended":
+        return f"[yellow]SUSPENDED: {escape(st.problem)} — {st.dropped_messages} messages not recorded, retrying[/]"
+    text = escape(str(st.path)) if st.path is not None else st.state
+    if st.faults:
+        text += f"  [yellow](resumed after {st.faults} disk fault(s): {st.dropped_messages} messages lost)[/]"
+    return text
 
 
 def _state_text(last: dict[str, Any]) -> str:
@@ -74,6 +86,7 @@ def _print_summary(summary: SessionSummary, pipeline: Pipeline, *, as_json: bool
         "duration_s": round(summary.duration_s, 3),
         "wall_s": round(summary.wall_s, 3),
         "recordings": summary.recordings,
+        "recording_problems": summary.recording_problems,
         "calibration_events": summary.calibration_events,
         "recalibration_state": summary.final_state,
         "stopped_by": summary.stopped_by,
@@ -103,6 +116,8 @@ def _print_summary(summary: SessionSummary, pipeline: Pipeline, *, as_json: bool
             print_warning(summary.health.diagnosis)
     for path in summary.recordings:
         print_fact(f"recorded {path}")
+    for problem in summary.recording_problems:
+        print_warning(f"recording: {problem}")
 
 
 def register(app: typer.Typer) -> None:

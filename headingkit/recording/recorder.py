@@ -21,6 +21,15 @@ Crash safety
     file (no summary) is read by :func:`headingkit.recording.salvage` / :func:`~headingkit.recording.read_messages`
     and turned into a finished copy by ``headingkit logs repair``.
 
+Disk faults
+    A write that fails with an OS error while recording (a full disk, a directory that became read-only, an I/O
+    error) does not stop the caller: the file that was open is left as it is — readable up to its last complete
+    chunk, ``headingkit logs repair`` makes a finished copy — and the recorder is *suspended*: what is written
+    meanwhile is dropped and counted, and every ``RETRY_S`` seconds a write tries a new file. When that works,
+    recording resumes there, its first message a ``/log`` warning that says what happened (the problem, the cut
+    file, how many messages were not recorded). :meth:`Recorder.status` tells the state at any time, and a warning
+    goes to Python logging (``headingkit.recording``) when recording stops and when it resumes.
+
 Signals
     Entered in the main thread, the recorder handles SIGINT and SIGTERM: the signal is raised as
     ``KeyboardInterrupt`` (SIGINT) or ``SystemExit(128 + signum)`` (SIGTERM) — but never in the middle of a write
@@ -37,6 +46,7 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import json
+import logging
 import os
 import re
 import signal
@@ -62,7 +72,7 @@ from headingkit.recording.settings import RecordingSettings
 from headingkit.recording.sink import RecordSink
 from headingkit.recording.topics import get_topic, schema_bytes
 
-__all__ = ["CALIBRATION_ATTACHMENT", "CONFIG_METADATA", "RECORDING_METADATA", "Recorder"]
+__all__ = ["CALIBRATION_ATTACHMENT", "CONFIG_METADATA", "RECORDING_METADATA", "RETRY_S", "Recorder", "RecorderStatus"]
 
 #: Metadata record holding the vehicle name and config.
 CONFIG_METADATA = "headingkit.vehicle"
@@ -70,6 +80,35 @@ CONFIG_METADATA = "headingkit.vehicle"
 RECORDING_METADATA = "headingkit.recording"
 #: Attachment name of the active calibration (TOML, ``[calibration]`` table).
 CALIBRATION_ATTACHMENT = "calibration.toml"
+
+RETRY_S = 2.0
+"""While recording is suspended by a disk fault, a new file is tried at most this often, s (wall time)."""
+
+_log = logging.getLogger("headingkit.recording")
+
+
+class _DiskFault(Exception):
+    """An OS error writing ``path`` (internal: suspends recording instead of reaching the caller)."""
+
+    def __init__(self, path: Path, err: OSError) -> None:
+        super().__init__(f"{path}: {err.strerror or err}")
+        self.path = path
+        self.err = err
+
+
+@dataclasses.dataclass(frozen=True, slots=True)
+class RecorderStatus:
+    """What the recorder is doing: ``state`` ``recording``, ``suspended`` (by a disk fault, retrying) or
+    ``closed``; the file being written; the last disk problem (empty: none); how often recording was suspended;
+    how many messages were not recorded because of it; the files whose writing a fault cut short."""
+
+    state: str
+    path: Path | None
+    problem: str
+    faults: int
+    dropped_messages: int
+    cut_files: tuple[Path, ...]
+
 
 _VEHICLE_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]{0,63}$")
 _fdatasync = getattr(os, "fdatasync", os.fsync)
@@ -218,6 +257,13 @@ class Recorder(RecordSink):
         self._old_handlers: dict[int, Any] = {}
         self.messages_written = 0
         self.bytes_written = 0
+        self._problem = ""
+        self._faults = 0
+        self._dropped = 0
+        self._cut: list[Path] = []
+        self._next_retry = 0.0
+        self._latest_ns = 0  # the latest log time handed to the recorder (for the note on resuming)
+        self._say: list[str] = []  # warnings for Python logging, emitted outside the lock
 
     # ---------------------------------------------------------------------------------------------- lifecycle
     def __enter__(self) -> Recorder:
@@ -252,7 +298,10 @@ class Recorder(RecordSink):
             with self._lock:
                 if self._file is not None:
                     f, self._file = self._file, None
-                    self._finish_file(f)
+                    try:
+                        self._finish_file(f)
+                    except _DiskFault as fault:  # the file stays as it is (readable up to its last chunk)
+                        self._note_fault(fault, f)
                 self._closed = True
         finally:
             if self._syncer is not None:
@@ -260,6 +309,7 @@ class Recorder(RecordSink):
                 self._syncer = None
             self._restore_signal_handlers()
             self._closing = False
+            self._emit_warnings()
         if _raise_pending and self._pending_signal is not None:
             signum, self._pending_signal = self._pending_signal, None
             _raise_for_signal(signum)
@@ -268,6 +318,12 @@ class Recorder(RecordSink):
     def path(self) -> Path | None:
         """The file being written (``None`` when closed)."""
         return self._file.path if self._file is not None else None
+
+    def status(self) -> RecorderStatus:
+        """The recorder's state (see :class:`RecorderStatus`)."""
+        with self._lock:
+            state = "closed" if self._closed else ("recording" if self._file is not None else "suspended")
+            return RecorderStatus(state, self.path, self._problem, self._faults, self._dropped, tuple(self._cut))
 
     @property
     def paths(self) -> list[Path]:
@@ -336,6 +392,10 @@ class Recorder(RecordSink):
     def _append_block(self, topic: str, times: np.ndarray, rows: np.ndarray) -> None:
         """Add a block of one binary topic to the open chunk (see :meth:`_writing`)."""
         with self._writing() as f:
+            if f is None:  # suspended by a disk fault
+                self._dropped += times.size
+                return
+            self._latest_ns = max(self._latest_ns, int(times.max()))
             f = self._before_write(f, int(times.min()))
             channel_id = f.channels.get(topic) or self._register(f, topic)
             first = f.sequences[channel_id] + 1
@@ -348,21 +408,26 @@ class Recorder(RecordSink):
             self._after_write(f, int(times.min()), int(times.max()))
 
     @contextlib.contextmanager
-    def _writing(self) -> Iterator[_OpenFile]:
-        """The open file, under the lock. A signal arriving meanwhile is deferred until the write is complete and
-        the file consistent, then raised in the main thread."""
+    def _writing(self) -> Iterator[_OpenFile | None]:
+        """The open file, under the lock (None while recording is suspended by a disk fault: the caller drops what
+        it was to write). A disk fault inside suspends recording. A signal arriving meanwhile is deferred until the
+        write is complete and the file consistent, then raised in the main thread."""
         in_main = threading.get_ident() == self._main_ident
         with self._lock:
             if in_main:
                 self._main_busy = True
             try:
-                f = self._file
-                if f is None:
+                if self._closed or (self._file is None and not self._paths):
                     raise RecordingError("recorder is not open (use it as a context manager)")
-                yield f
+                f = self._file if self._file is not None else self._try_resume()
+                try:
+                    yield f
+                except _DiskFault as fault:
+                    self._suspend(fault)
             finally:
                 if in_main:
                     self._main_busy = False
+        self._emit_warnings()
         if self._pending_signal is not None and in_main and not self._closing:
             signum, self._pending_signal = self._pending_signal, None
             _raise_for_signal(signum)
@@ -411,6 +476,10 @@ class Recorder(RecordSink):
     def _append(self, encoded: Sequence[tuple[str, bytes]], t_ns: int) -> None:
         """Add already-encoded messages of one log time to the open chunk (see :meth:`_writing`)."""
         with self._writing() as f:
+            if f is None:  # suspended by a disk fault
+                self._dropped += len(encoded)
+                return
+            self._latest_ns = max(self._latest_ns, t_ns)
             f = self._before_write(f, t_ns)
             channels, sequences = f.channels, f.sequences
             # resolve every channel first: an unknown topic raises before anything is staged
@@ -445,21 +514,29 @@ class Recorder(RecordSink):
                 return False
             self._calibration = (data, t_ns)
             if self._file is not None:
-                self._add_calibration(self._file)
+                try:
+                    self._add_calibration(self._file)
+                except _DiskFault as fault:  # attached again to the file recording resumes in
+                    self._suspend(fault)
+        self._emit_warnings()
         return True
 
     def end_block(self) -> None:
         """Every topic of a block of data has been written: close the open chunk here if it is due (it spans the
         flush interval). A live session calls this after each block, so that chunks end where blocks end."""
         with self._writing() as f:
-            if f.due:
+            if f is not None and f.due:
                 self._flush_chunk(f, f.staged_max_ns)
 
     def flush(self) -> None:
         """Close and flush the open chunk now (e.g. before a risky operation or when data pauses)."""
         with self._lock:
             if self._file is not None:
-                self._flush_chunk(self._file, None)
+                try:
+                    self._flush_chunk(self._file, None)
+                except _DiskFault as fault:
+                    self._suspend(fault)
+        self._emit_warnings()
 
     # ------------------------------------------------------------------------------------------------ internals
     def _register(self, f: _OpenFile, topic: str) -> int:
@@ -473,7 +550,7 @@ class Recorder(RecordSink):
                 schema_id = f.writer.add_schema(spec.schema_name, SchemaEncoding.JSONSchema, schema_bytes(topic))
                 channel_id = f.writer.add_channel(topic, MessageEncoding.JSON, schema_id)
         except OSError as err:
-            raise RecordingError(f"cannot write {f.path}: {err}") from err
+            raise _DiskFault(f.path, err) from err
         f.channels[topic] = channel_id
         f.sequences[channel_id] = 0
         if topic not in self._topics:
@@ -484,6 +561,8 @@ class Recorder(RecordSink):
         try:
             self.directory.mkdir(parents=True, exist_ok=True)
         except OSError as err:
+            if self._paths:
+                raise _DiskFault(self.directory, err) from err
             raise RecordingError(f"cannot create log directory {self.directory}: {err}") from err
         now = datetime.now(UTC)
         base = now.strftime("%Y-%m-%dT%H-%M-%S.") + f"{now.microsecond // 1000:03d}Z"
@@ -494,6 +573,8 @@ class Recorder(RecordSink):
             except FileExistsError:
                 continue
             except OSError as err:
+                if self._paths:  # recording was running: a disk fault
+                    raise _DiskFault(path, err) from err
                 raise RecordingError(f"cannot create {path}: {err}") from err
         raise RecordingError(f"cannot find a free file name for {base}.mcap in {self.directory}")
 
@@ -525,8 +606,13 @@ class Recorder(RecordSink):
             if self._calibration is not None:
                 self._add_calibration(f)
             stream.flush()
-        except (OSError, RecordingError) as err:
-            stream.close()
+        except (OSError, _DiskFault) as err:
+            with contextlib.suppress(OSError):
+                stream.close()
+            with contextlib.suppress(OSError):
+                path.unlink()  # a file that could not even be started holds nothing: not left behind
+            if self._paths:
+                raise _DiskFault(path, err if isinstance(err, OSError) else err.err) from err
             raise RecordingError(f"cannot write {path}: {err}") from err
         self._file = f
         self._paths.append(path)
@@ -538,7 +624,7 @@ class Recorder(RecordSink):
         try:
             f.writer.add_attachment(time.time_ns(), t_ns, CALIBRATION_ATTACHMENT, "application/toml", data)
         except OSError as err:
-            raise RecordingError(f"cannot write {f.path}: {err}") from err
+            raise _DiskFault(f.path, err) from err
 
     def _write_staged(self, f: _OpenFile) -> None:
         """Write the open chunk (merged into log-time order) and flush it to the OS."""
@@ -548,7 +634,8 @@ class Recorder(RecordSink):
                 f.writer.write_chunk(staged)
             f.stream.flush()
         except OSError as err:
-            raise RecordingError(f"cannot write {f.path}: {err}") from err
+            self._dropped += sum(len(m) for m in staged)
+            raise _DiskFault(f.path, err) from err
 
     def _flush_chunk(self, f: _OpenFile, t_ns: int | None) -> None:
         self._write_staged(f)
@@ -556,12 +643,20 @@ class Recorder(RecordSink):
         f.staged_max_ns = -1
         f.due = False
         if self._syncer is not None:
+            if self._syncer.error is not None:  # the background fdatasync failed (an I/O error)
+                err, self._syncer.error = self._syncer.error, None
+                raise _DiskFault(f.path, err)
             self._syncer.request(f.stream.fileno())
         too_big = self._max_bytes and f.stream.tell() >= self._max_bytes
         too_long = self._max_ns and t_ns is not None and f.first_ns is not None and t_ns - f.first_ns >= self._max_ns
         if too_big or too_long:
             self._file = None
-            self._finish_file(f)
+            try:
+                self._finish_file(f)
+            except _DiskFault as fault:  # the file stays as it is; a new one is tried later
+                self._note_fault(fault, f)
+                self._next_retry = time.monotonic() + RETRY_S
+                return
             self._open_file()
 
     def _finish_file(self, f: _OpenFile) -> None:
@@ -574,10 +669,62 @@ class Recorder(RecordSink):
             if self.settings.fsync != "never":
                 _fdatasync(f.stream.fileno())
         except OSError as err:
-            raise RecordingError(f"cannot finish {f.path}: {err}") from err
+            raise _DiskFault(f.path, err) from err
         finally:
             with contextlib.suppress(OSError):
                 f.stream.close()
+
+    # ---------------------------------------------------------------------------------------------- disk faults
+    def _suspend(self, fault: _DiskFault) -> None:
+        """Stop writing after a disk fault (under the lock): the open file is left as it is, recording retries."""
+        f, self._file = self._file, None
+        if f is not None:
+            self._dropped += sum(len(m) for m in f.staged)
+            with contextlib.suppress(OSError, ValueError):
+                f.stream.close()  # what the OS took is in the file; the rest of the chunk is lost
+        self._note_fault(fault, f)
+        self._next_retry = time.monotonic() + RETRY_S
+
+    def _note_fault(self, fault: _DiskFault, f: _OpenFile | None) -> None:
+        self._faults += 1
+        self._problem = str(fault)
+        if f is not None and f.path not in self._cut:
+            self._cut.append(f.path)
+        cut = f"; {f.path.name} holds everything up to its last complete chunk" if f is not None else ""
+        self._say.append(f"recording suspended: {fault}{cut}; retrying every {RETRY_S:g} s")
+
+    def _try_resume(self) -> _OpenFile | None:
+        """Start a new file after a disk fault, at most every :data:`RETRY_S` (under the lock); None: not yet."""
+        if time.monotonic() < self._next_retry:
+            return None
+        try:
+            self._open_file()
+        except _DiskFault as fault:
+            self._problem = str(fault)
+            self._next_retry = time.monotonic() + RETRY_S
+            return None
+        f = self._file
+        if f is None:  # pragma: no cover - _open_file sets it
+            return None
+        cut = ", ".join(p.name for p in self._cut) or "-"
+        text = (
+            f"recording resumed after a disk fault ({self._problem}); {self._dropped} message(s) were not recorded; "
+            f"cut file(s): {cut} (readable up to their last complete chunk; `headingkit logs repair` makes finished "
+            "copies)"
+        )
+        message = {"timestamp": stamp(self._latest_ns), "level": log_level("warning"), "message": text,
+                   "name": "headingkit.recording"}  # fmt: skip
+        channel_id = f.channels.get("/log") or self._register(f, "/log")
+        seq = f.sequences[channel_id] = f.sequences[channel_id] + 1
+        times = np.array([self._latest_ns], dtype=np.int64)
+        f.staged.append(Messages(channel_id, times, (_encode("/log", self._latest_ns, message),), np.array([seq])))
+        self._say.append(text)
+        return f
+
+    def _emit_warnings(self) -> None:
+        """Tell Python logging what happened (outside the lock: a log handler may write to this recorder)."""
+        while self._say:
+            _log.warning(self._say.pop(0))
 
     # -------------------------------------------------------------------------------------------------- signals
     def _install_signal_handlers(self) -> None:
