@@ -10,11 +10,19 @@ frames/s over a python-can virtual bus):
   emitter thread that stands in for the bus).
 
 Each also runs with ``--no-record`` so the recorder's share is visible.
+
+Under load (issue 19): ``--background-load 3200`` (J1939-like traffic of other controllers; with the IMU's ≈ 600
+frames/s about a full 500 kbit/s bus of 8-byte frames) at 200 Hz, paced in real time for ``--load-duration`` s
+(default 120), recording on: CPU share per thread, the notifier queue's high-water mark against its limit, frames
+dropped, and whether ``/imu/raw`` holds every sample the simulator sent. ``--only-load`` runs just that.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
+import io
+import json
 import os
 import resource
 import tempfile
@@ -44,7 +52,13 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--duration", type=float, default=120.0, help="vehicle time of the fast runs, s")
     parser.add_argument("--realtime-duration", type=float, default=40.0, help="length of the paced runs, s")
+    parser.add_argument("--load-duration", type=float, default=120.0, help="length of the paced run under load, s")
+    parser.add_argument("--background-load", type=float, default=3200.0, help="other traffic, frames/s")
+    parser.add_argument("--only-load", action="store_true", help="only the run under background load")
     opts = parser.parse_args()
+    if opts.only_load:
+        _under_load(opts.background_load, opts.load_duration)
+        return
     with tempfile.TemporaryDirectory() as tmp:
         logs = str(Path(tmp) / "logs")
         base = ["run", "--simulate", "--quiet", "--seed", "1"]
@@ -91,6 +105,38 @@ def main() -> None:
             f"    => a live run (all threads but the simulator's emitter, which stands in for the CAN controller): "
             f"{100 * live:.2f} % of one core"
         )
+
+
+def _under_load(frames_per_s: float, duration_s: float) -> None:
+    """The paced run with background traffic: CPU per thread, the queue, and every IMU sample recorded."""
+    from headingkit.recording import read_tables
+
+    load = os.getloadavg()[0]
+    with tempfile.TemporaryDirectory() as tmp:
+        out = io.StringIO()
+        args = ["run", "--simulate", "--quiet", "--seed", "1", "--duration", str(duration_s), "--realtime",
+                "--background-load", str(frames_per_s), "--log-dir", tmp, "--json"]  # fmt: skip
+        with contextlib.redirect_stdout(out):
+            shares = _per_thread(args)
+        summary = json.loads(out.getvalue())
+        imu = read_tables(summary["recordings"], ["/imu/raw"])["/imu/raw"]
+    sent = round(duration_s * 200) + 1
+    live = sum(v for k, v in shares.items() if not k.startswith("headingkit-emitter"))
+    parts = ", ".join(f"{k} {100 * v:.2f} %" for k, v in sorted(shares.items(), key=lambda kv: -kv[1]))
+    q = summary["queue"]
+    print(f"\nunder load: --background-load {frames_per_s:g} frames/s + the IMU at 200 Hz, paced {duration_s:g} s, "
+          f"recording on  [load {load:.2f} at the start]")  # fmt: skip
+    print(f"  frames received {summary['frames']:,} (background, not the IMU's: {summary['rejects']['unknown_id']:,})")
+    print(
+        f"  IMU samples sent {sent:,}, processed {summary['samples']:,}, on /imu/raw {len(imu):,}: "
+        f"{'none lost' if len(imu) == sent else f'{sent - len(imu)} LOST'}"
+    )
+    print(
+        f"  notifier queue: high-water mark {q['max_queued_frames']} of {q['queue_limit']} frames, "
+        f"{q['dropped_frames']} dropped"
+    )
+    print(f"  CPU per thread: {parts}")
+    print(f"    => a live run (all threads but the simulator's emitter): {100 * live:.2f} % of one core")
 
 
 def _thread_cpu_s(native_id: int) -> float | None:

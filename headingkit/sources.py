@@ -58,6 +58,8 @@ class Simulation:
     duration_s: float | None = None
     seed: int = 0
     gnss_rate_hz: float | None = None
+    background_load: float = 0.0
+    """Other controllers' traffic on the same bus, frames/s (see :mod:`headingkit.canbus.background`)."""
 
 
 Mode = LiveBus | LogReplay | Simulation
@@ -153,8 +155,9 @@ def open_mode(mode: Mode, config: VehicleConfig, *, realtime: bool = False, keep
         if drive.gnss is not None and can_settings.gnss is None:  # the simulated receiver is always decoded
             can_settings = dataclasses.replace(can_settings, gnss=GnssMapping())
         source = open_simulation(
-            drive, can_settings, realtime=realtime, t0=t0, keep_frames=keep_frames, name=f"simulation:{drive.scenario}"
-        )
+            drive, can_settings, realtime=realtime, t0=t0, keep_frames=keep_frames, name=f"simulation:{drive.scenario}",
+            background_load=mode.background_load, background_seed=mode.seed,
+        )  # fmt: skip
         return OpenedSource(source, drive, t0)
     if isinstance(mode, LogReplay):
         if not mode.path.is_file():

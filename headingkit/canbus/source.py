@@ -101,6 +101,7 @@ class ImuListener(can.Listener):
         self.max_frames = max_frames
         self.block = block
         self.dropped = 0
+        self.max_queued = 0  # the most frames ever waiting for the consumer (the queue's high-water mark)
         self.bus_errors = 0
         self.listener_errors = 0
         self.last_error: str = ""
@@ -124,6 +125,8 @@ class ImuListener(can.Listener):
                     pass
         was_empty = not inbox
         inbox.append(msg)
+        if len(inbox) > self.max_queued:
+            self.max_queued = len(inbox)
         if was_empty:
             self.arrived.set()
 
@@ -435,6 +438,8 @@ class CanSource:
                 "state": self._state,
                 "reconnects": self.reconnects,
                 "queued_frames": 0 if listener is None else len(listener.inbox),
+                "max_queued_frames": 0 if listener is None else listener.max_queued,
+                "queue_limit": 0 if listener is None else listener.max_frames,
                 "dropped_frames": 0 if listener is None else listener.dropped,
                 "bus_errors": 0 if listener is None else listener.bus_errors,
                 "listener_errors": 0 if listener is None else listener.listener_errors,
@@ -499,6 +504,8 @@ def open_simulation(
     channel: str | None = None,
     keep_frames: bool = False,
     name: str = "simulation",
+    background_load: float = 0.0,
+    background_seed: int = 0,
 ) -> CanSource:
     """Emit a drive (e.g. a simulated one) as CAN frames onto a python-can ``virtual`` bus, received through the
     full path.
@@ -515,6 +522,8 @@ def open_simulation(
         channel: virtual channel name (default: a fresh private one).
         keep_frames: keep raw frames for :meth:`CanSource.take_frames`.
         name: the source's name in its status (e.g. ``simulation:drive``).
+        background_load: J1939-like traffic of the vehicle's other controllers on the same bus, frames/s (0: none;
+            see :mod:`headingkit.canbus.background`); ``background_seed`` its identifiers, phases and payloads.
     """
     base = settings or CanSettings(interface="virtual", channel="headingkit-sim")
     ch = channel or f"headingkit-sim-{os.getpid()}-{next(_SIM_COUNTER)}"
@@ -531,6 +540,11 @@ def open_simulation(
         speed_divider=speed_divider,
         database=db,
     )
+    if background_load:
+        from headingkit.canbus.background import BackgroundTraffic, with_background
+
+        traffic = BackgroundTraffic.make(background_load, seed=background_seed)
+        frames = with_background(frames, traffic, seed=background_seed)
 
     def factory() -> can.BusABC:
         return open_bus(sim_settings, rx_queue_size=4096)

@@ -83,6 +83,7 @@ def _print_summary(summary: SessionSummary, pipeline: Pipeline, *, as_json: bool
         "frames": frames.get("frames", summary.frames),
         "rejects": frames.get("rejected", {}),
         "stale_sensors": summary.source_status.get("stale", []),
+        "queue": {k: summary.source_status.get(k, 0) for k in ("max_queued_frames", "queue_limit", "dropped_frames")},
         "duration_s": round(summary.duration_s, 3),
         "wall_s": round(summary.wall_s, 3),
         "recordings": summary.recordings,
@@ -151,6 +152,13 @@ def register(app: typer.Typer) -> None:
             float | None,
             typer.Option("--gnss", help="Simulation: GNSS fix rate, Hz (1-10; 0 = none; default: the scenario's)."),
         ] = None,
+        background_load: Annotated[
+            float,
+            typer.Option(
+                help="Simulation: J1939-like traffic of other controllers on the same bus, frames/s (3200 with "
+                "the IMU's ≈ 600 fill a 500 kbit/s bus; 0: none)."
+            ),
+        ] = 0.0,
         realtime: Annotated[bool, typer.Option(help="Pace replay/simulation at wall-clock speed.")] = False,
         log_dir: Annotated[
             Path | None, typer.Option(help="Recording root (default: the config's [recording].directory).")
@@ -187,7 +195,7 @@ def register(app: typer.Typer) -> None:
         from headingkit.session import SessionPlan, no_samples_error, run_plan
         from headingkit.vehicle import default_sim_vehicle
 
-        mode = _mode(can_channel, interface, replay, simulate_, scenario, duration, seed, gnss)
+        mode = _mode(can_channel, interface, replay, simulate_, scenario, duration, seed, gnss, background_load)
         if vehicle is None:
             if not simulate_:
                 raise InputError(f"{_flag(mode)} needs --vehicle configs/<vehicle>.toml")
@@ -214,6 +222,7 @@ def _mode(
     duration: float | None,
     seed: int,
     gnss: float | None,
+    background_load: float = 0.0,
 ) -> Mode:
     """The one mode the options name (exactly one of --can, --replay, --simulate)."""
     from headingkit.sources import LiveBus, LogReplay, Simulation
@@ -221,10 +230,16 @@ def _mode(
     given = [flag for flag, on in (("--can", can_channel), ("--replay", replay), ("--simulate", simulate_)) if on]
     if len(given) != 1:
         raise InputError("give exactly one of --can CHANNEL, --replay FILE or --simulate")
+    if background_load and not simulate_:
+        raise InputError("--background-load is the simulator's: it needs --simulate")
+    if not 0.0 <= background_load <= 20_000.0:
+        raise InputError(f"--background-load (={background_load:g}) must be in [0, 20000] frames/s")
     if replay is not None:
         return LogReplay(replay)
     if simulate_:
-        return Simulation(scenario=scenario, duration_s=duration, seed=seed, gnss_rate_hz=gnss)
+        return Simulation(
+            scenario=scenario, duration_s=duration, seed=seed, gnss_rate_hz=gnss, background_load=background_load
+        )
     return LiveBus(channel=can_channel, interface=interface)
 
 

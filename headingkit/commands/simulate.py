@@ -133,6 +133,15 @@ def register(app: typer.Typer) -> None:
                 help="GNSS receiver fix rate, Hz (1-10; 0 = none; default: the scenario's, 5 Hz for mounting-error).",
             ),
         ] = None,
+        background_load: Annotated[
+            float,
+            typer.Option(
+                min=0.0,
+                max=20_000.0,
+                help="CAN logs: J1939-like traffic of other controllers on the same bus, frames/s (3200 with the "
+                "IMU's ≈ 600 fill a 500 kbit/s bus; 0: none).",
+            ),
+        ] = 0.0,
         truth: Annotated[Path | None, typer.Option(help="Also write the truth (heading, tilt, ...) as CSV.")] = None,
         force: Annotated[bool, typer.Option("--force", help="Replace existing output files.")] = False,
         json_out: Annotated[bool, typer.Option("--json", help="Print a JSON summary on stdout.")] = False,
@@ -152,7 +161,7 @@ def register(app: typer.Typer) -> None:
             Simulation(scenario=scenario, duration_s=duration, seed=seed, gnss_rate_hz=gnss),
             vehicle, errors_seed, rate, profile, speed_divider,
         )  # fmt: skip
-        written = _write_outputs(drive, settings, out, truth, mag_divider, speed_divider)
+        written = _write_outputs(drive, settings, out, truth, mag_divider, speed_divider, background_load)
         summary = {
             "scenario": scenario,
             "seed": seed,
@@ -162,6 +171,7 @@ def register(app: typer.Typer) -> None:
             "profile": settings.profile,
             "speed_frames": "none" if settings.speed is None or speed_divider == 0 else settings.speed.message,
             "gnss_fixes": 0 if drive.gnss is None else len(drive.gnss),
+            "background_load_fps": background_load,
             "field_strength_ut": drive.field.field_strength_ut,
             "declination_deg": drive.field.declination_deg,
             "events": [e.as_dict() for e in drive.events],
@@ -219,8 +229,10 @@ def _write_outputs(
     truth: Path | None,
     mag_divider: int,
     speed_divider: int,
+    background_load: float = 0.0,
 ) -> dict[str, int]:
-    """Write every output (checked before the simulation ran); ``{path: frames or samples}``."""
+    """Write every output (checked before the simulation ran); ``{path: frames or samples}``. CAN logs carry the
+    ``background_load`` (frames/s) of other controllers and the scenario's sensor and clock faults."""
     from headingkit.canbus import drive_frames, write_log
     from headingkit.sources import simulation_epoch
 
@@ -230,9 +242,21 @@ def _write_outputs(
             _write_csv(path, CSV_COLUMNS + (GNSS_COLUMNS if drive.gnss is not None else ()), sensor_table(drive))
             written[str(path)] = len(drive)
         else:  # frame times are real dates (the simulator's epoch), as in `run --simulate`, so a replay dates WMM
-            frames = drive_frames(
-                drive, settings, t0=simulation_epoch(), mag_divider=mag_divider, speed_divider=speed_divider
-            )
+            t0 = simulation_epoch()
+            frames = drive_frames(drive, settings, t0=t0, mag_divider=mag_divider, speed_divider=speed_divider)
+            if background_load:
+                from headingkit.canbus.background import BackgroundTraffic, with_background
+
+                frames = with_background(
+                    frames, BackgroundTraffic.make(background_load, seed=drive.seed), seed=drive.seed
+                )
+            if drive.faults is not None:
+                from headingkit.canbus.decoder import load_dbc
+                from headingkit.canbus.faults import with_bus_faults
+
+                frames = with_bus_faults(
+                    frames, drive.faults, t0=t0, settings=settings, database=load_dbc(settings.dbc_file)
+                )
             written[str(path)] = write_log(path, frames, overwrite=True)
     if truth is not None:
         _write_csv(truth, TRUTH_COLUMNS, truth_table(drive))
