@@ -24,7 +24,7 @@ from headingkit.calibration import Calibration
 from headingkit.config import VehicleConfig
 from headingkit.conventions import FloatArray
 from headingkit.errors import InputError
-from headingkit.fusion.filter import HeadingFilter
+from headingkit.fusion.filter import FilterState, HeadingFilter
 from headingkit.fusion.result import HeadingResult
 from headingkit.fusion.settings import FusionSettings
 from headingkit.fusion.wmm import EarthField
@@ -43,6 +43,10 @@ if TYPE_CHECKING:
 
 #: Samples per filter call inside a block (performance only; results do not depend on it).
 FILTER_CHUNK = 512
+
+REACQUIRE_AFTER_S = 2.0
+"""Samples this far apart, s: the IMU was gone, and the attitude is acquired afresh after the gap (the filter
+itself already never integrates the gyro over a gap longer than its ``max_gap_s``)."""
 
 RESIDUAL_WINDOW_S = 1.0
 """Period of the recorded ``/calibration/residual`` statistics, s of data."""
@@ -113,6 +117,7 @@ class PipelineCounters:
     mag_rejected: int = 0
     acc_rejected: int = 0
     calibration_changes: int = 0
+    reacquisitions: int = 0
     events: dict[str, int] = field(default_factory=dict)
 
     def health(self) -> Health:
@@ -254,6 +259,18 @@ class Pipeline:
             self.start(float(t_arr[0]))
         gyr, acc, mag = (np.asarray(v, dtype=float).reshape(-1, 3) for v in (gyr, acc, mag))
         speed = None if speed_mps is None else np.asarray(speed_mps, dtype=float)
+        cuts = (np.flatnonzero(np.diff(t_arr) > REACQUIRE_AFTER_S) + 1).tolist()
+        if cuts:  # the IMU was gone inside the block: each part on its own, re-acquired after the gap
+            parts = np.split(np.arange(t_arr.size), cuts)
+            return BlockOutput.concatenate(
+                [
+                    self.process(t_arr[p], gyr[p], acc[p], mag[p], None if speed is None else speed[p],
+                                 gnss if k == 0 else None)  # later fixes wait for their samples (pending)
+                    for k, p in enumerate(parts)
+                ]
+            )  # fmt: skip
+        if self._t_last is not None and t_arr[0] - self._t_last > REACQUIRE_AFTER_S:
+            self._reacquire()
         # The residual statistics are recorded at each whole RESIDUAL_WINDOW_S of data time, from the monitor's
         # state at that instant, whatever the block size (results do not depend on the split).
         window = np.floor(t_arr / RESIDUAL_WINDOW_S)
@@ -316,6 +333,15 @@ class Pipeline:
             self._record(self.recorder, t, gyr, acc, mag, speed, out, run)
             _record_gnss(self.recorder, fixes, run.course)
         return out
+
+    def _reacquire(self) -> None:
+        """After the IMU was gone for longer than :data:`REACQUIRE_AFTER_S` the attitude is unknown (the vehicle
+        moved meanwhile): the filter starts its attitude afresh from the next samples (tilt from the accelerometer,
+        heading from the magnetometer), keeping what it learned of the sensors (gyro and accelerometer bias, the
+        field reference)."""
+        old = self.filter.state
+        self.filter.state = FilterState(bias=list(old.bias), acc_bias=list(old.acc_bias), reference=old.reference)
+        self.counters.reacquisitions += 1
 
     def process_samples(self, samples: Sequence[ImuSample], gnss: GnssFixes | None = None) -> BlockOutput | None:
         """Run a list of :class:`headingkit.canbus.ImuSample` (None for an empty list; ``gnss`` fixes then wait)."""

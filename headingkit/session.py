@@ -54,6 +54,9 @@ class SessionSummary:
     wall_s: float = 0.0
     recordings: list[str] = field(default_factory=list)
     recording_problems: list[str] = field(default_factory=list)
+    imu_gaps: list[tuple[float, float]] = field(default_factory=list)
+    """(last sample before, first sample after) of every stretch without IMU samples longer than the gyro's
+    timeout, s: the heading output was stale there (not extrapolated)."""
     source_status: dict[str, Any] = field(default_factory=dict)
     calibration_events: dict[str, int] = field(default_factory=dict)
     final_state: RecalState = RecalState.OK
@@ -264,6 +267,7 @@ def _block(
     source: CanSource,
     summary: SessionSummary,
 ) -> None:
+    _note_gaps(pipeline, samples, recorder, summary)
     out = pipeline.process_samples(samples, fixes)
     if out is None:
         return
@@ -285,6 +289,23 @@ def _block(
     summary.t_last = float(out.t[-1])
     if on_block is not None:
         on_block(out, source)
+
+
+def _note_gaps(
+    pipeline: Pipeline, samples: Sequence[ImuSample], recorder: RecordSink | None, summary: SessionSummary
+) -> None:
+    """Record each stretch without IMU samples longer than the gyro's timeout (the IMU was gone: the heading output
+    was stale, not extrapolated) on ``/log`` and in the summary."""
+    timeout_s = pipeline.config.can.gyro.timeout_ms / 1000.0
+    t = np.fromiter((s.t for s in samples), float, len(samples))
+    if summary.samples:
+        t = np.concatenate(([summary.t_last], t))
+    for i in np.flatnonzero(np.diff(t) > timeout_s):
+        a, b = float(t[i]), float(t[i + 1])
+        summary.imu_gaps.append((a, b))
+        if recorder is not None:
+            recorder.log("warning", f"no IMU samples for {b - a:.2f} s: the heading output was stale (not "
+                         "extrapolated) until the IMU came back", round(b * 1e9))  # fmt: skip
 
 
 # ------------------------------------------------------------------------------------------------ plans

@@ -156,7 +156,7 @@ def open_mode(mode: Mode, config: VehicleConfig, *, realtime: bool = False, keep
             can_settings = dataclasses.replace(can_settings, gnss=GnssMapping())
         source = open_simulation(
             drive, can_settings, realtime=realtime, t0=t0, keep_frames=keep_frames, name=f"simulation:{drive.scenario}",
-            background_load=mode.background_load, background_seed=mode.seed,
+            background_load=mode.background_load, background_seed=mode.seed, faults=drive.faults,
         )  # fmt: skip
         return OpenedSource(source, drive, t0)
     if isinstance(mode, LogReplay):

@@ -29,6 +29,10 @@ from headingkit.canbus.settings import CanSettings, GnssMapping
 from headingkit.conventions import FloatArray
 from headingkit.gnss import GnssFixes
 
+FROZEN_AFTER_S = 0.5
+"""A sensor whose new frames carry exactly the same three values for this long is *frozen* (a stuck sensor or a
+repeated frame: real readings always carry noise in their last bits), s."""
+
 _NAN3 = np.full(3, np.nan)
 _NAN1 = np.full(1, np.nan)
 
@@ -44,6 +48,13 @@ class SampleFlags(enum.IntFlag):
     GYRO_GAP = 16  #: the gap since the previous gyro frame exceeded the gyro timeout
     SPEED_STALE = 32  #: a speed source is configured but silent longer than its timeout: ``speed_mps`` is NaN
     SPEED_HELD = 64  #: no new speed frame since the previous sample (value repeated)
+    ACC_FROZEN = 128  #: the accelerometer's frames repeat one value exactly: ``acc`` is NaN
+    MAG_FROZEN = 256  #: the magnetometer's frames repeat one value exactly: ``mag`` is NaN
+
+
+_FROZEN_FLAGS = {"accel": SampleFlags.ACC_FROZEN, "mag": SampleFlags.MAG_FROZEN}
+"""The sensors checked for frozen values (the gyro is not: a rate that stays put at rest can repeat), and their
+flags."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -84,6 +95,7 @@ class AssemblerCounters:
 
     samples: int = 0
     stale_events: Counter[str] = field(default_factory=Counter)
+    frozen_events: Counter[str] = field(default_factory=Counter)
     gyro_gaps: int = 0
 
     def as_dict(self) -> dict[str, object]:
@@ -91,6 +103,7 @@ class AssemblerCounters:
         return {
             "samples": self.samples,
             "stale_events": {s: self.stale_events.get(s, 0) for s in ALL_SENSORS},
+            "frozen_events": {s: self.frozen_events.get(s, 0) for s in _FROZEN_FLAGS},
             "gyro_gaps": self.gyro_gaps,
         }
 
@@ -115,6 +128,8 @@ class SampleAssembler:
         self._fresh = {"accel": False, "mag": False, "speed": False}
         self._stale: dict[str, bool] = dict.fromkeys(ALL_SENSORS, False)
         self._latest = -math.inf
+        self._same_since: dict[str, float] = {}  # sensor → time its current exactly repeated value began
+        self._frozen: dict[str, bool] = dict.fromkeys(_FROZEN_FLAGS, False)
 
     def push(self, reading: Reading) -> ImuSample | None:
         """Take one reading; returns a sample when it is a gyro reading."""
@@ -123,7 +138,10 @@ class SampleAssembler:
             return None  # not configured (a decoder built from other settings): ignore
         self._latest = max(self._latest, t)
         if sensor != "gyro":
-            self._value[sensor] = np.asarray(reading.value, dtype=float)
+            value = np.asarray(reading.value, dtype=float)
+            if sensor in self._frozen:
+                self._check_frozen(sensor, value, t)
+            self._value[sensor] = value
             self._t[sensor] = t
             self._fresh[sensor] = True
             self._set_stale(sensor, False)
@@ -157,6 +175,19 @@ class SampleAssembler:
             speed_age=speed_age,
         )
 
+    def _check_frozen(self, sensor: str, value: FloatArray, t: float) -> None:
+        """Note whether ``sensor``'s new value repeats the previous one exactly, for how long (frozen after
+        :data:`FROZEN_AFTER_S`), and count each time it freezes."""
+        previous = self._value.get(sensor)
+        if previous is None or not np.array_equal(previous, value):
+            self._same_since[sensor] = t
+            self._frozen[sensor] = False
+            return
+        frozen = t - self._same_since.get(sensor, t) >= FROZEN_AFTER_S
+        if frozen and not self._frozen[sensor]:
+            self.counters.frozen_events[sensor] += 1
+        self._frozen[sensor] = frozen
+
     def _held(
         self, sensor: str, t: float, stale_flag: SampleFlags, held_flag: SampleFlags
     ) -> tuple[FloatArray, float, SampleFlags]:
@@ -166,6 +197,8 @@ class SampleAssembler:
         self._set_stale(sensor, stale)
         if stale:
             return (_NAN3.copy() if sensor != "speed" else _NAN1), age, stale_flag
+        if self._frozen.get(sensor, False):
+            return _NAN3.copy(), age, _FROZEN_FLAGS[sensor]
         flags = SampleFlags.NONE if self._fresh[sensor] else held_flag
         self._fresh[sensor] = False
         return self._value[sensor].copy(), age, flags
@@ -174,6 +207,10 @@ class SampleAssembler:
         if stale and not self._stale[sensor]:
             self.counters.stale_events[sensor] += 1
         self._stale[sensor] = stale
+
+    def frozen_sensors(self) -> tuple[str, ...]:
+        """Sensors whose frames repeat one value exactly (:data:`FROZEN_AFTER_S`): their values are not used."""
+        return tuple(s for s, frozen in self._frozen.items() if frozen)
 
     @property
     def last_gyro_t(self) -> float:

@@ -319,6 +319,24 @@ class FrameDecoder:
             return None
         return self._decode_dbc(handler, msg)
 
+    def counter_continues(self, msg: can.Message) -> bool | None:
+        """Whether the frame's rolling counter is the one after its sensor's last (True: no frame of it was missed
+        in between); None when the frame has no counter or is not a sensor's. Counts and changes nothing."""
+        handler = self._by_id.get((msg.arbitration_id, bool(msg.is_extended_id)))
+        if handler is None and msg.is_extended_id:
+            handler = self._by_pgn.get(j1939.pgn_from_id(msg.arbitration_id))
+        if handler is None or handler.counter is None or len(msg.data) != handler.message.length:
+            return None
+        last = self._last_counter.get(handler.sensor)
+        if last is None:
+            return None
+        try:
+            raw = handler.message.decode(bytes(msg.data), decode_choices=False, scaling=False)
+        except Exception:  # an odd payload: decode() rejects it
+            return None
+        size = 1 << handler.message.get_signal_by_name(handler.counter).length
+        return (int(raw[handler.counter]) - last) % size == 1
+
     def _finish(self, sensor: Sensor, msg: can.Message, value: tuple[float, ...]) -> Reading | None:
         c = self.counters
         if not all(math.isfinite(v) for v in value):

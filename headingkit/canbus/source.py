@@ -26,17 +26,21 @@ import threading
 import time
 from collections.abc import Iterable, Iterator
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import can
 
 from headingkit.canbus.assembler import GnssAssembler, ImuSample, SampleAssembler
+from headingkit.canbus.clock import ClockBridge
 from headingkit.canbus.decoder import GNSS_SENSORS, FrameDecoder, load_dbc
 from headingkit.canbus.emitter import BusEmitter, SensorSeries, drive_frames, open_virtual_sender
 from headingkit.canbus.logfiles import read_log
 from headingkit.canbus.settings import CanSettings
 from headingkit.errors import SourceError
 from headingkit.gnss import GnssFixes
+
+if TYPE_CHECKING:
+    from headingkit.canbus.faults import FaultSchedule
 
 
 class ImuDecoder:
@@ -48,11 +52,14 @@ class ImuDecoder:
     def __init__(self, settings: CanSettings, *, database: Any = None) -> None:
         self.settings = settings
         self.decoder = FrameDecoder(settings, database=database)
+        self.clock = ClockBridge(self.decoder.counter_continues)
         self.assembler = SampleAssembler(settings)
         self.gnss = GnssAssembler(settings.gnss) if settings.gnss is not None else None
 
     def feed(self, msg: can.Message) -> ImuSample | None:
-        """One frame in; a sample out when the frame completes one (a gyro frame)."""
+        """One frame in (its timestamp bridged over host clock steps, :mod:`headingkit.canbus.clock`); a sample
+        out when the frame completes one (a gyro frame)."""
+        self.clock.bridge(msg)
         reading = self.decoder.decode(msg)
         if reading is None:
             return None
@@ -81,6 +88,8 @@ class ImuDecoder:
             "frames": self.decoder.counters.as_dict(),
             "samples": self.assembler.counters.as_dict(),
             "stale": list(self.assembler.stale_sensors()),
+            "frozen": list(self.assembler.frozen_sensors()),
+            "clock_steps": self.clock.steps,
         }
         if self.gnss is not None:
             out["gnss"] = {"fixes": self.gnss.fixes, "last_fix_t": self.gnss.last_t}
@@ -506,6 +515,7 @@ def open_simulation(
     name: str = "simulation",
     background_load: float = 0.0,
     background_seed: int = 0,
+    faults: FaultSchedule | None = None,
 ) -> CanSource:
     """Emit a drive (e.g. a simulated one) as CAN frames onto a python-can ``virtual`` bus, received through the
     full path.
@@ -524,6 +534,7 @@ def open_simulation(
         name: the source's name in its status (e.g. ``simulation:drive``).
         background_load: J1939-like traffic of the vehicle's other controllers on the same bus, frames/s (0: none;
             see :mod:`headingkit.canbus.background`); ``background_seed`` its identifiers, phases and payloads.
+        faults: sensor and clock faults applied to the frames as they are sent (:mod:`headingkit.canbus.faults`).
     """
     base = settings or CanSettings(interface="virtual", channel="headingkit-sim")
     ch = channel or f"headingkit-sim-{os.getpid()}-{next(_SIM_COUNTER)}"
@@ -545,6 +556,10 @@ def open_simulation(
 
         traffic = BackgroundTraffic.make(background_load, seed=background_seed)
         frames = with_background(frames, traffic, seed=background_seed)
+    if faults is not None:
+        from headingkit.canbus.faults import with_bus_faults
+
+        frames = with_bus_faults(frames, faults, t0=start, settings=sim_settings, database=db)
 
     def factory() -> can.BusABC:
         return open_bus(sim_settings, rx_queue_size=4096)

@@ -21,6 +21,8 @@ DEFAULT_DURATION_S: dict[str, float] = {
     "ground-calibration": 240.0,
     "mounting-error": 300.0,
     "fast-laps": 240.0,
+    "sensor-dropout": 120.0,
+    "clock-steps": 120.0,
 }
 SCENARIOS: tuple[str, ...] = tuple(DEFAULT_DURATION_S)
 """Every scenario name, in the order above."""

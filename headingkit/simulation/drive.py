@@ -12,6 +12,7 @@ from headingkit.calibration.result import Calibration
 from headingkit.conventions import FloatArray
 from headingkit.fusion.wmm import EarthField
 from headingkit.simulation.events import MagEvent
+from headingkit.simulation.faults import SensorFaults
 from headingkit.simulation.gnss import SimulatedGnss
 from headingkit.simulation.sensors import SensorErrors
 
@@ -46,6 +47,7 @@ class SimulatedDrive:
         mounting: R_bs, 3×3 sensor → body rotation.
         scenario, seed, rate_hz: how it was made.
         gnss: the GNSS receiver's fixes with their truth (:class:`SimulatedGnss`), or None without a receiver.
+        faults: sensor and clock faults the bus adapter applies to the frames (:class:`SensorFaults`), or None.
     """
 
     t: FloatArray
@@ -73,6 +75,7 @@ class SimulatedDrive:
     seed: int
     rate_hz: float
     gnss: SimulatedGnss | None = None
+    faults: SensorFaults | None = None
 
     def __len__(self) -> int:
         return int(self.t.shape[0])

@@ -15,6 +15,9 @@ Scenarios (default duration in brackets):
   GNSS receiver on the bus (5 Hz unless ``gnss_rate_hz`` says otherwise).
 * ``fast-laps`` [240 s] — laps of full circles both ways at 11–16 m/s with up to ~1.2 g lateral acceleration:
   the accelerometer is no tilt reference in the turns.
+* ``sensor-dropout`` [120 s] — a drive in which the IMU goes silent for 5 s and restarts (counters reset), and the
+  magnetometer's frame freezes for 10 s (:mod:`headingkit.simulation.faults`).
+* ``clock-steps`` [120 s] — a drive whose frame timestamps step forward by 5 s and back again (a host clock step).
 
 GNSS (``gnss_rate_hz``, 1–10 Hz): position, course and speed over ground with realistic noise
 (:mod:`headingkit.simulation.gnss`), truth included.
@@ -36,6 +39,7 @@ from headingkit.fusion.wmm import EarthField, earth_field
 from headingkit.simulation.catalog import DEFAULT_DECIMAL_YEAR, DEFAULT_DURATION_S, DEFAULT_LOCATION, SCENARIOS
 from headingkit.simulation.drive import SimulatedDrive
 from headingkit.simulation.events import MagEvent, apply_events
+from headingkit.simulation.faults import scenario_faults
 from headingkit.simulation.gnss import simulate_gnss
 from headingkit.simulation.kinematics import inertial_truth, rotate_inverse
 from headingkit.simulation.profiles import Attitude, RoadShape, drive_attitude, plan_drive, tumble_attitude
@@ -234,4 +238,5 @@ def simulate(
         seed=int(seed),
         rate_hz=float(rate_hz),
         gnss=gnss,
+        faults=scenario_faults(scenario, duration),
     )
