@@ -1,15 +1,14 @@
 """Host clock steps in frame timestamps: detected, counted and bridged.
 
 Frame timestamps come from the host's clock, which can step (NTP, GNSS time, a user setting the date) by seconds
-while the vehicle's data goes on. :class:`ClockBridge` keeps one offset that it adds to every frame's timestamp:
-
-* a frame more than :data:`BACKWARD_S` older than the previous one (frames arrive in order on a bus) is a step
-  back: the offset grows by the step, so the frame continues the time line where it was;
-* a frame more than :data:`FORWARD_S` newer than the previous one is a step forward when the frame's rolling
-  counter is the one after its sensor's last (the IMU missed nothing, so no time passed for it); otherwise it is
-  a real gap (an IMU that was silent, or restarted with its counters), kept as it is. Frames without a counter
-  (J1939 ARI/ACCS) cannot tell the two apart: a forward step there stays a gap (the filter does not integrate over
-  a gap either).
+while the vehicle's data goes on. :class:`ClockBridge` keeps one offset that it adds to every frame's timestamp. A
+frame more than :data:`BACKWARD_S` older, or more than :data:`FORWARD_S` newer, than the previous frame is a clock
+step when its rolling counter is the one after its sensor's last (the IMU sent every frame, so only the clock
+jumped): the offset takes the jump out. Otherwise the jump is the frame's own: a single frame with a bad timestamp
+(rejected by the decoder as ``timestamp_backwards``) or a real gap (an IMU that was silent, or restarted with its
+counters at 0), kept as it is. Frames without a counter (J1939 ARI/ACCS) cannot tell a step from either, so a step
+there is not bridged: backwards its frames are rejected until the clock has caught up, forwards it is a gap. A
+corrupted frame whose counter happens to continue (1 in 256 for an 8-bit counter) would be taken for a step.
 
 Either way the gyro is never integrated over a step: a bridged frame follows the previous one by the interval
 before it (one ordinary sample interval for the gyro), a gap is a gap to the filter. ``steps`` counts the steps bridged.
@@ -48,7 +47,8 @@ class ClockBridge:
         """Set ``msg.timestamp`` to the bridged time line (in place)."""
         t = msg.timestamp + self.offset_s
         last = self._last
-        step = t < last - BACKWARD_S or (t > last + FORWARD_S and math.isfinite(last) and self._continues(msg))
+        jumped = t < last - BACKWARD_S or (t > last + FORWARD_S and math.isfinite(last))
+        step = jumped and self._continues(msg) is True
         if step:  # the frame follows the previous one by the usual interval
             bridged = last + self._interval
             self.offset_s += bridged - t

@@ -38,3 +38,13 @@ def test_a_forward_jump_without_a_counter_stays_a_gap() -> None:
     for f in frames:
         bridge.bridge(f)
     assert frames[-1].timestamp == 5.005 and bridge.steps == 0
+
+
+def test_one_frame_with_a_bad_timestamp_is_no_clock_step() -> None:
+    """A frame 1 s in the past whose counter does not continue (a bad frame) leaves the time line alone."""
+    bridge = ClockBridge(lambda msg: msg.timestamp >= 0.0)  # the bad frame's counter does not continue
+    frames = _frames([0.0, 0.005, -1.0, 0.010, 0.015])
+    for f in frames:
+        bridge.bridge(f)
+    assert [f.timestamp for f in frames] == [0.0, 0.005, -1.0, 0.010, 0.015]
+    assert bridge.steps == 0
