@@ -83,7 +83,7 @@ def main() -> None:
     print(f"  peak RSS {rss_arr.max():.0f} MB; after the first tenth {rss_start:.0f} MB, at the end "
           f"{rss_arr[-1]:.0f} MB ({100 * (rss_arr[-1] / rss_start - 1):+.1f} %)")  # fmt: skip
     print(
-        f"  per-block time, 99th percentile: first tenth {p99_start:.2f} ms, last tenth {p99_end:.2f} ms "
+        f"  per-block time, 99th percentile: second tenth {p99_start:.2f} ms, last tenth {p99_end:.2f} ms "
         f"({100 * (p99_end / p99_start - 1):+.1f} %)"
     )
     print("  goal (issue 19): start and end within 10 % of each other")
