@@ -51,10 +51,10 @@ from mcap.records import (
 )
 
 from headingkit.errors import RecordingError
+from headingkit.recording.mcapfile import MAGIC
 
 __all__ = ["Conformance", "check"]
 
-_MAGIC = b"\x89MCAP0\r\n"
 _HEAD = struct.Struct("<BQ")
 _PARSERS: dict[int, Any] = {
     Opcode.HEADER: Header, Opcode.FOOTER: Footer, Opcode.SCHEMA: Schema, Opcode.CHANNEL: Channel,
@@ -269,16 +269,16 @@ def check(path: str | os.PathLike[str]) -> Conformance:
         raise RecordingError(f"cannot read {p}: {err}") from err
     report = Conformance(p)
     st = _State(report)
-    if not data.startswith(_MAGIC):
+    if not data.startswith(MAGIC):
         st.error("the file does not start with the MCAP magic")
         return report
-    if not data.endswith(_MAGIC) or len(data) < 2 * len(_MAGIC):
+    if not data.endswith(MAGIC) or len(data) < 2 * len(MAGIC):
         st.error("the file does not end with the MCAP magic (unfinished?)")
         end = len(data)
     else:
-        end = len(data) - len(_MAGIC)
+        end = len(data) - len(MAGIC)
     try:
-        records = _records(data, len(_MAGIC), end)
+        records = _records(data, len(MAGIC), end)
     except ValueError as err:
         st.error(str(err))
         return report

@@ -51,10 +51,9 @@ from mcap.records import (
 )
 
 from headingkit.errors import RecordingError
+from headingkit.recording.mcapfile import MAGIC
 
-__all__ = ["COMPRESSIONS", "MAGIC", "McapWriter", "Messages", "chunk_records", "chunk_records_plain"]
-
-MAGIC = b"\x89MCAP0\r\n"
+__all__ = ["COMPRESSIONS", "McapWriter", "Messages", "chunk_records", "chunk_records_plain"]
 
 COMPRESSIONS = ("zstd", "lz4", "none")
 """Chunk compressions (``none`` is the empty compression string in the file)."""
