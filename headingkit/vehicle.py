@@ -12,12 +12,18 @@ from __future__ import annotations
 import dataclasses
 import datetime as _dt
 import math
+import os
+import shutil
+import tomllib
 from pathlib import Path
+
+import numpy as np
 
 from headingkit.calibration import Calibration
 from headingkit.calibration.result import suggest_units
 from headingkit.config import VehicleConfig
 from headingkit.conventions import PLAUSIBLE_EARTH_FIELD_UT
+from headingkit.conventions import FloatArray
 from headingkit.errors import CalibrationError, ConfigError
 from headingkit.fusion.settings import FusionSettings
 from headingkit.fusion.wmm import EarthField, decimal_year, earth_field
@@ -142,3 +148,58 @@ def _unit_hint(cal: Calibration, expected_ut: float | None) -> str:
         f"; its numbers look like {unit}, not {label}: refit with `headingkit calibrate --units {unit}` (or fix the "
         "file's units)"
     )
+def write_mounting(config: VehicleConfig, rotation: FloatArray) -> Path:
+    """Replace the ``[mounting]`` of the vehicle's config file with ``rotation`` (``R_bs``), keeping everything else.
+
+    The file is edited with tomlkit, so comments and the other tables stay as they are; the mounting is written as
+    ``roll_deg``/``pitch_deg``/``yaw_deg`` (ZYX, as the file gives it) or as ``matrix`` when the file uses one. The
+    edited document is validated as a vehicle config before the old file is touched; the old file is kept beside
+    it as ``<name>.<UTC time>.toml`` and the new one is moved into place atomically.
+
+    Returns:
+        The path of the kept old file.
+
+    Raises:
+        ConfigError: the config has no file, or the edited document does not validate, or it cannot be written.
+    """
+    import tomlkit
+
+    from headingkit.config import parse_config
+
+    path = config.path
+    if path is None:
+        raise ConfigError("the vehicle config has no file to write the mounting to")
+    try:
+        text = path.read_text(encoding="utf-8")
+        doc = tomlkit.parse(text)
+    except (OSError, tomlkit.exceptions.ParseError) as err:
+        raise ConfigError(f"{path}: cannot read the vehicle config to update [mounting]: {err}") from err
+    table = doc.get("mounting")
+    if table is None:
+        table = tomlkit.table()
+        doc["mounting"] = table
+    r = np.asarray(rotation, dtype=float)
+    if "matrix" in table:
+        table["matrix"] = [[round(float(v), 9) for v in row] for row in r]
+    else:
+        roll = math.degrees(math.atan2(float(r[2, 1]), float(r[2, 2])))
+        pitch = math.degrees(math.asin(max(-1.0, min(1.0, -float(r[2, 0])))))
+        yaw = math.degrees(math.atan2(float(r[1, 0]), float(r[0, 0])))
+        for key, value in (("roll_deg", roll), ("pitch_deg", pitch), ("yaw_deg", yaw)):
+            table[key] = round(value, 4)
+    new_text = tomlkit.dumps(doc)
+    parse_config(tomllib.loads(new_text), source=str(path), path=path)  # raises ConfigError: nothing written
+    stamp = _dt.datetime.now(_dt.UTC).strftime("%Y%m%dT%H%M%S%fZ")
+    backup = path.with_name(f"{path.stem}.{stamp}{path.suffix}")
+    tmp = path.with_name(f".{path.name}.partial")
+    try:
+        shutil.copy2(path, backup)
+        with tmp.open("w", encoding="utf-8") as fh:
+            fh.write(new_text)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except OSError as err:
+        tmp.unlink(missing_ok=True)
+        raise ConfigError(f"cannot write {path} (the old file is unchanged): {err}") from err
+    return backup

@@ -20,6 +20,7 @@ from headingkit.calibration.accuracy import DEFAULT_DIP_DEG, heading_sigma_deg
 from headingkit.calibration.alignment import estimate_alignment
 from headingkit.calibration.coverage import coverage, spread
 from headingkit.calibration.ellipsoid import fit_ellipsoid, lower_triangular_root
+from headingkit.calibration.gravity import GravityEstimate, estimate_gravity
 from headingkit.calibration.ground import PlanarFit, fit_ground, fit_planar, ground_unpack
 from headingkit.calibration.models import FIT_MODELS
 from headingkit.calibration.refine import Refined, refine, robust_sigma, unpack
@@ -70,6 +71,13 @@ class FitSettings:
         robust: robust (Cauchy) loss in the refinement (default True).
         loss_scale_sigma: Cauchy scale in robust standard deviations (default 3.0).
         outlier_sigma: samples beyond this many robust σ are screened out of the algebraic start (default 5.0).
+        max_vehicle_tilt_deg: with the accelerometer, data whose gravity directions stay within this of their mean
+            (95th percentile) come from a vehicle that only yaws, however far the field's point cloud is from a
+            plane (at a high dip a few degrees of road tilt spread it), deg (default 15.0).
+        unobservable_yaw_deg: 1σ of what a yaw-only drive cannot see, the magnetometer's rotation about the vertical
+            (its alignment to the IMU, the part of the soft iron the ``K_c`` convention fixes), deg; added to the
+            expected heading error of the ``ground`` and ``planar`` models (default 1.0, a MEMS magnetometer's
+            alignment; 0 for the estimation noise alone). A heading reference removes it (GNSS course, offline).
     """
 
     min_samples: int = 10
@@ -91,6 +99,8 @@ class FitSettings:
     robust: bool = True
     loss_scale_sigma: float = 3.0
     outlier_sigma: float = 5.0
+    max_vehicle_tilt_deg: float = 15.0
+    unobservable_yaw_deg: float = 1.0
 
     def __post_init__(self) -> None:
         check_range("FitSettings", "min_samples", self.min_samples, 10, 10**9, integer=True)
@@ -111,13 +121,15 @@ class FitSettings:
         check_range("FitSettings", "max_acc_deviation", self.max_acc_deviation, 0.0, 1.0)
         check_range("FitSettings", "min_attitude_coverage", self.min_attitude_coverage, 0.0, 1.0)
         check_range("FitSettings", "max_vertical_gain_ratio", self.max_vertical_gain_ratio, 1.0, 100.0)
+        check_range("FitSettings", "max_vehicle_tilt_deg", self.max_vehicle_tilt_deg, 0.0, 90.0)
+        check_range("FitSettings", "unobservable_yaw_deg", self.unobservable_yaw_deg, 0.0, 45.0)
         fr = self.field_range
         if fr and not (len(fr) == 2 and 0.0 <= fr[0] < fr[1]):
             raise ConfigError(f"field_range (={fr!r}) must be () or (low, high) with 0 ≤ low < high")
 
 
 # ------------------------------------------------------------------------------------------------ inputs
-def _validate(mag: ArrayLike, accel: ArrayLike | None) -> tuple[FloatArray, FloatArray | None, int]:
+def _validate(mag: ArrayLike, accel: ArrayLike | None) -> tuple[FloatArray, FloatArray | None, np.ndarray]:
     try:
         m = np.asarray(mag, dtype=float)
     except (TypeError, ValueError) as err:
@@ -134,8 +146,7 @@ def _validate(mag: ArrayLike, accel: ArrayLike | None) -> tuple[FloatArray, Floa
         if a.shape != m.shape:
             raise InputError(f"accelerometer samples must have the magnetometer's shape {m.shape}, got {a.shape}")
         good &= np.all(np.isfinite(a), axis=1) & (np.linalg.norm(np.nan_to_num(a), axis=1) > 0)
-    n_dropped = int(len(m) - good.sum())
-    return m[good], (a[good] if a is not None else None), n_dropped
+    return m[good], (a[good] if a is not None else None), good
 
 
 # ------------------------------------------------------------------------------------------------ sphere models
@@ -211,7 +222,8 @@ def _choose(mag: FloatArray, model: str, settings: FitSettings) -> tuple[Refined
         raise CalibrationError(
             "insufficient_coverage",
             f"the samples need the {best_any} model (BIC {parts}) but do not determine it (Jacobian condition "
-            f"{fits[best_any].condition:.3g}); turn the sensor through more orientations",
+            f"{fits[best_any].condition:.3g}); turn the sensor through more orientations — or, for a vehicle that "
+            "only yaws, give the accelerometer (auto then recognises it) or use model 'planar'",
         )
     why = f"auto: lowest BIC ({parts})"
     return usable[best], why
@@ -238,16 +250,28 @@ def _gates(
     *,
     horizontal_only: bool = False,
     units: str = "",
+    dip_deg: float | None = None,
 ) -> None:
+    """Sanity gates. ``h_nat`` is the measured field: the total field, or for a ``horizontal_only`` (planar) fit the
+    horizontal one, which is judged as a total field of ``h_nat / cos(dip)`` when the dip is known, else only
+    against the range's upper end (near a magnetic pole the horizontal field tends to zero)."""
     if not (np.all(np.isfinite(cal_k)) and np.all(np.isfinite(b)) and np.isfinite(h_nat)):
         raise CalibrationError("non_finite", "the fit produced non-finite parameters")
     if settings.field_range:
         low, high = settings.field_range
-        for label, value in (("measured", h_nat), ("given", field_strength)):
-            if value is not None and not low <= value <= high:
+        measured: tuple[str, float, float] = ("measured", h_nat, low)
+        if horizontal_only:
+            cos_dip = float(np.cos(np.radians(dip_deg))) if dip_deg is not None else 0.0
+            measured = (
+                ("measured (horizontal / cos dip)", h_nat / cos_dip, low)
+                if cos_dip > 0.05
+                else ("measured", h_nat, 0.0)
+            )
+        for label, value, lo in (measured, ("given", field_strength, low)):
+            if value is not None and not lo <= value <= high:
                 raise CalibrationError(
                     "field_strength_implausible",
-                    f"{label} field strength {value:.4g} is outside the plausible range [{low:g}, {high:g}]"
+                    f"{label} field strength {value:.4g} is outside the plausible range [{lo:g}, {high:g}]"
                     + _units_hint(value, units),
                 )
     cond = float(np.linalg.cond(cal_k[:2, :2] if horizontal_only else cal_k))
@@ -290,6 +314,8 @@ def fit(
     mag: ArrayLike,
     *,
     accel: ArrayLike | None = None,
+    gyro: ArrayLike | None = None,
+    t: ArrayLike | None = None,
     model: str = "auto",
     field_strength: float | None = None,
     dip_deg: float | None = None,
@@ -301,7 +327,10 @@ def fit(
     Args:
         mag: raw magnetometer samples (N, 3), any field unit; non-finite rows are dropped and counted.
         accel: accelerometer specific force (N, 3), same sensor frame and instants, any unit, or ``None``. Enables
-            the alignment rotation (sphere models) and the ``ground`` model.
+            the alignment rotation (sphere models) and the ``ground`` model, and tells a vehicle that only yaws.
+        gyro: angular rate (N, 3), rad/s, same frame and instants, with ``t`` (N,) s: the ``ground`` model then
+            uses a gyro-aided gravity estimate (:mod:`headingkit.calibration.gravity`) instead of the raw
+            accelerometer, and leaves the samples it cannot trust (manoeuvres) out.
         model: ``auto`` | ``offset`` | ``diag`` | ``full`` | ``planar`` | ``ground``.
         field_strength: expected ``H`` (field unit) to scale to, or ``None`` (then ``det K_c = 1`` and ``H`` is the
             measured radius).
@@ -325,7 +354,13 @@ def fit(
         raise ConfigError(f"field_strength (={field_strength}) must be finite and > 0")
     if dip_deg is not None and not (np.isfinite(dip_deg) and -90.0 <= dip_deg <= 90.0):
         raise ConfigError(f"dip_deg (={dip_deg}) must be in [-90, 90]")
-    m, a, n_dropped = _validate(mag, accel)
+    gravity = _gravity_estimate(mag, accel, gyro, t)
+    m, a, good = _validate(mag, accel)
+    n_dropped = int(good.size - good.sum())
+    if gravity is not None:
+        gravity = GravityEstimate(
+            gravity.down[good], gravity.trusted[good], gravity.quiet[good], gravity.bias[good], gravity.stops
+        )
     if len(m) < settings.min_samples:
         raise CalibrationError(
             "too_few_samples",
@@ -338,16 +373,18 @@ def fit(
         )
     if shape.linearity < 0.02:
         raise CalibrationError("degenerate_data", "the magnetometer samples lie on a line: the vehicle never turned")
-    planar = shape.planarity < settings.planar_ratio
+    tilt = _tilt_spread_deg(a, gravity, settings)
+    planar = shape.planarity < settings.planar_ratio or (tilt is not None and tilt < settings.max_vehicle_tilt_deg)
+    why = _yaw_only_reason(shape.planarity, tilt, settings)
     common = {"n_samples": len(m), "n_dropped": n_dropped, "units": units}
     if model == "ground" or (model == "planar") or (planar and model == "auto"):
-        return _fit_planar_family(m, a, model, planar, field_strength, dip_deg, shape.planarity, common, settings)
+        vertical = _VerticalReference.of(a, gravity)
+        return _fit_planar_family(m, vertical, model, planar, field_strength, dip_deg, why, common, settings)
     if planar:
         raise CalibrationError(
             "planar_data",
-            f"samples are nearly planar (extent ratio {shape.planarity:.3f} < "
-            f"{settings.planar_ratio}): a vehicle that only yaws cannot determine the {model} "
-            "model; use model='auto' (planar/ground) or give tilted samples",
+            f"{why}: a vehicle that only yaws cannot determine the {model} model; use model 'auto' (it chooses "
+            "planar or ground; give the location for ground) or give tilted samples",
         )
     ref, reason = _choose(m, model, settings)
     return _finish_sphere(m, a, ref, reason, field_strength, dip_deg, common, settings)
@@ -457,37 +494,132 @@ class _PlanarChoice:
 
 def _fit_planar_family(
     m: FloatArray,
-    a: FloatArray | None,
+    vertical: _VerticalReference | None,
     model: str,
     planar: bool,
     field_strength: float | None,
     dip_deg: float | None,
-    planarity: float,
+    why: str,
     common: dict[str, Any],
     settings: FitSettings,
 ) -> Calibration:
-    have_ref = a is not None and field_strength is not None and dip_deg is not None
-    if model == "ground" and not have_ref:
-        missing = [n for n, v in (("accel", a), ("field_strength", field_strength), ("dip_deg", dip_deg)) if v is None]
-        raise CalibrationError("missing_reference", f"the ground model needs {', '.join(missing)}")
-    if a is not None and field_strength is not None and dip_deg is not None and model in ("ground", "auto"):
-        choice = _ground_choice(m, a, model, planar, field_strength, dip_deg, planarity, settings)
-    else:
-        choice = _planar_choice(m, model, field_strength, dip_deg, planarity, settings)
+    """``ground`` when the vertical is observable (gravity, dip and H known), else — or when ``auto``'s ground fit
+    is refused — ``planar``; refusals and warnings name what the data lack."""
+    if field_strength is None and dip_deg is not None and vertical is not None:
+        field_strength = _field_from_horizontal(m, dip_deg)  # the input unit is unknown: H from the data and dip
+    missing = _missing_for_ground(vertical, field_strength, dip_deg)
+    if model == "ground" and missing:
+        raise CalibrationError("missing_reference", f"the ground model needs {'; '.join(missing)}")
+    if vertical is not None and not vertical.gyro_aided:
+        missing = [*missing, "the gyro and time (columns gx,gy,gz and t) for gravity through the manoeuvres"]
+    refused = ""
+    if vertical is not None and field_strength is not None and dip_deg is not None and model in ("ground", "auto"):
+        sub = vertical.trusted
+        try:
+            choice = _ground_choice(m[sub], vertical, model, planar, field_strength, dip_deg, why, settings)
+            return _finish_planar_family(m[sub], choice, field_strength, dip_deg, common, settings)
+        except CalibrationError as err:
+            if model == "ground":
+                raise
+            refused = f"the ground fit was refused ({err.reason}: {err.detail})"
+    choice = _planar_choice(m, model, field_strength, dip_deg, why, refused, missing, settings)
     return _finish_planar_family(m, choice, field_strength, dip_deg, common, settings)
+
+
+@dataclass(frozen=True, slots=True)
+class _VerticalReference:
+    """What the ground model knows of the vertical: the specific force of gravity per sample, which samples to use,
+    and where it came from."""
+
+    gravity: FloatArray
+    trusted: np.ndarray
+    source: str
+    gyro_aided: bool
+
+    @staticmethod
+    def of(a: FloatArray | None, gravity: GravityEstimate | None) -> _VerticalReference | None:
+        if a is None:
+            return None
+        if gravity is None:
+            return _VerticalReference(a, np.ones(len(a), dtype=bool), "accelerometer", False)
+        source = (
+            f"gyro-aided gravity ({gravity.trusted.mean():.0%} of the samples trusted, gyro bias from "
+            f"{gravity.stops} s standing still)"
+        )
+        return _VerticalReference(gravity.specific_force, gravity.trusted, source, True)
+
+
+def _gravity_estimate(
+    mag: ArrayLike, accel: ArrayLike | None, gyro: ArrayLike | None, t: ArrayLike | None
+) -> GravityEstimate | None:
+    """The gyro-aided gravity estimate when gyro, t and accel are all given (the fit's frame and instants)."""
+    if gyro is None and t is None:
+        return None
+    if gyro is None or t is None or accel is None:
+        raise InputError("the gyro-aided gravity estimate needs gyro, t and accel together")
+    n = np.asarray(mag).shape[0] if np.ndim(mag) == 2 else -1
+    if np.shape(gyro) != (n, 3) or np.shape(t) != (n,):
+        raise InputError(f"gyro must have shape ({n}, 3) and t shape ({n},), got {np.shape(gyro)}, {np.shape(t)}")
+    return estimate_gravity(np.asarray(t, dtype=float), np.asarray(gyro, dtype=float), np.asarray(accel, dtype=float))
+
+
+def _tilt_spread_deg(a: FloatArray | None, gravity: GravityEstimate | None, settings: FitSettings) -> float | None:
+    """95th percentile of the angle between each gravity direction and their mean, deg (None without accel):
+    the gyro-aided estimate's where trusted, else the quasi-static accelerometer's."""
+    if a is None:
+        return None
+    if gravity is not None and gravity.trusted.any():
+        down = gravity.down[gravity.trusted]
+    else:
+        norm = np.linalg.norm(a, axis=1)
+        quiet = np.abs(norm / np.median(norm) - 1.0) <= settings.max_acc_deviation
+        if not quiet.any():
+            return None
+        down = -a[quiet] / norm[quiet, None]
+    mean = down.mean(axis=0)
+    mean /= np.linalg.norm(mean)
+    return float(np.percentile(np.degrees(np.arccos(np.clip(down @ mean, -1.0, 1.0))), 95))
+
+
+def _yaw_only_reason(planarity: float, tilt_deg: float | None, settings: FitSettings) -> str:
+    """Why the data count as a yaw-only drive (or what they look like)."""
+    parts = [f"field extent ratio {planarity:.3f}" + (" < " if planarity < settings.planar_ratio else " ≥ ")]
+    parts[0] += f"{settings.planar_ratio:g}"
+    if tilt_deg is not None:
+        parts.append(f"gravity within {tilt_deg:.1f}° of its mean (95 %)")
+    return "yaw-only drive (" + ", ".join(parts) + ")"
+
+
+def _missing_for_ground(
+    vertical: _VerticalReference | None, field_strength: float | None, dip_deg: float | None
+) -> list[str]:
+    """What a yaw-only drive lacks for the ground model (the gyro is advice on top, see the caller)."""
+    out = []
+    if vertical is None:
+        out.append("the accelerometer (columns ax,ay,az)")
+    if field_strength is None or dip_deg is None:
+        out.append("the field strength and dip (the location: --lat-deg/--lon-deg, or field_strength and dip_deg)")
+    return out
+
+
+def _field_from_horizontal(m: FloatArray, dip_deg: float) -> float:
+    """``H`` in the input's (unknown) unit: the horizontal radius of a planar fit over ``cos(dip)``."""
+    return float(fit_planar(m).field_strength / np.cos(np.radians(dip_deg)))
 
 
 def _ground_choice(
     m: FloatArray,
-    a: FloatArray,
+    vertical: _VerticalReference,
     model: str,
     planar: bool,
     field_strength: float,
     dip_deg: float,
-    planarity: float,
+    why: str,
     settings: FitSettings,
 ) -> _PlanarChoice:
-    """The ``ground`` fit (accelerometer, H and dip known), in the better-fitting ``K_c`` convention."""
+    """The ``ground`` fit (gravity, H and dip known; ``m`` the trusted samples), in the better-fitting ``K_c``
+    convention."""
+    a = vertical.gravity[vertical.trusted]
     candidates = ("lower", "symmetric") if settings.ground_convention == "auto" else (settings.ground_convention,)
     fits: dict[str, PlanarFit] = {
         cv: fit_ground(
@@ -512,13 +644,17 @@ def _ground_choice(
         raise CalibrationError(
             "poorly_determined",
             f"the ground fit's vertical gain is {gain_ratio:.2f}× the horizontal: the vertical terms are not "
-            "determined — usually gravity directions corrupted by dynamic acceleration; pass quasi-static "
-            "samples or the EKF's gravity estimate as accel",
+            "determined — usually gravity directions corrupted by dynamic acceleration"
+            + (
+                "; give the gyro and time (columns gx,gy,gz and t) for a gravity estimate through the manoeuvres"
+                if not vertical.gyro_aided
+                else " that the gyro could not bridge (long manoeuvres, or no standing still for the gyro bias)"
+            ),
         )
     reason = (
-        "ground requested"
+        f"ground requested; vertical from the {vertical.source}"
         if model == "ground"
-        else f"auto: planar samples (extent ratio {planarity:.3f}) with accelerometer, H and dip known → ground"
+        else f"auto: {why} with H and dip known → ground; vertical from the {vertical.source}"
     )
     if len(fits) > 1:
         parts = ", ".join(f"{cv} {v:.4g}" for cv, v in rms.items())
@@ -530,8 +666,9 @@ def _ground_choice(
         return ground_unpack(th, conv)
 
     warnings = [] if planar else ["ground model on non-planar data: a sphere model may be better"]
-    if pf.used.sum() < len(m):
-        warnings.append(f"{len(m) - int(pf.used.sum())} samples with dynamic acceleration left out")
+    left_out = int((~vertical.trusted).sum()) + len(m) - int(pf.used.sum())
+    if left_out:
+        warnings.append(f"{left_out} samples with dynamic acceleration (manoeuvres) left out")
     return _PlanarChoice("ground", pf, reason, unpack_fn, dip_deg, warnings)
 
 
@@ -546,23 +683,26 @@ def _planar_choice(
     model: str,
     field_strength: float | None,
     dip_deg: float | None,
-    planarity: float,
+    why: str,
+    refused: str,
+    missing: list[str],
     settings: FitSettings,
 ) -> _PlanarChoice:
-    """The reduced ``planar`` fit: only the horizontal terms (yaw-only data without a vertical reference)."""
+    """The reduced ``planar`` fit: only the horizontal terms (yaw-only data without a usable vertical reference)."""
     horizontal = None
     if field_strength is not None and dip_deg is not None:
         horizontal = field_strength * float(np.cos(np.radians(dip_deg)))
     pf = fit_planar(m, horizontal_strength=horizontal)
-    reason = (
-        "planar requested"
-        if model == "planar"
-        else f"auto: samples are nearly planar (extent ratio {planarity:.3f} < {settings.planar_ratio}), "
-        "only the horizontal terms are observable"
-    )
+    if model == "planar":
+        reason = "planar requested"
+    elif refused:
+        reason = f"auto: {why}; {refused} → planar, only the horizontal terms"
+    else:
+        reason = f"auto: {why}, no vertical reference → planar, only the horizontal terms are observable"
+    advice = "; ".join(missing) if missing else "fewer manoeuvres, or standing still for a few seconds at the start"
     warnings = [
-        "vertical hard iron and soft iron unobservable from yaw-only data: z left uncalibrated; "
-        "give accel, field_strength and dip_deg (model 'ground') to estimate them"
+        "vertical hard iron and soft iron unobservable from these data: z left uncalibrated (heading is right on "
+        f"level ground only); for the ground model give {advice}"
     ]
     r0 = float(pf.params[-1])
 
@@ -593,15 +733,23 @@ def _finish_planar_family(
         choice.reason,
     )
     k, b = pf.soft_iron, pf.hard_iron
-    _gates(
-        k,
-        b,
-        pf.field_strength,
-        field_strength if name == "ground" else None,
-        settings,
-        horizontal_only=name == "planar",
-        units=common.get("units", ""),
-    )
+    try:
+        _gates(
+            k,
+            b,
+            pf.field_strength,
+            field_strength if name == "ground" else None,
+            settings,
+            horizontal_only=name == "planar",
+            units=common.get("units", ""),
+            dip_deg=dip_deg,
+        )
+    except CalibrationError as err:
+        if err.reason != "ill_conditioned":
+            raise
+        raise CalibrationError(
+            err.reason, f"{err.detail}; on a yaw-only drive: too little of the circle — drive full circles both ways"
+        ) from err
     if not pf.condition < settings.max_jacobian_condition:
         raise CalibrationError(
             "ill_conditioned",
@@ -611,6 +759,7 @@ def _finish_planar_family(
     sigma_deg = heading_sigma_deg(
         unpack_fn, pf.params, pf.covariance, rotation=np.eye(3), field_strength=pf.field_strength, dip_deg=dip_use
     )
+    sigma_deg = float(np.hypot(sigma_deg, settings.unobservable_yaw_deg))  # the rotation about the vertical
     inl = pf.weights > 0.5
     if name == "ground":
         r_final = np.linalg.norm(cal, axis=1) - pf.field_strength
@@ -630,7 +779,7 @@ def _finish_planar_family(
         raise CalibrationError(
             "insufficient_coverage",
             f"the vehicle turned through only {az:.0%} of the compass (minimum {settings.min_azimuth_coverage:.0%}):"
-            " drive a full circle",
+            " drive full circles both ways",
         )
     _heading_gate(sigma_deg, name, settings)
     return Calibration(

@@ -35,6 +35,9 @@ from headingkit.errors import CalibrationError, ConfigError
 
 _TRIL = (np.array([0, 1, 1, 2, 2, 2]), np.array([0, 0, 1, 0, 1, 2]))
 
+STAGE1_MAX_NFEV = 200
+"""Evaluations allowed per LM solve of the ground model's first stage."""
+
 
 @dataclass(frozen=True, slots=True)
 class PlanarFit:
@@ -262,10 +265,12 @@ def fit_ground(
 
     r_init = resid(theta0)
     f_scale = 3.0 * max(MAD_TO_SIGMA * float(np.median(np.abs(r_init))), 1e-9 * field_strength)
-    x1, _ = robust_lm(resid, jac, theta0, f_scale)
+    # A drive whose tilt does not determine the vertical makes LM wander: bound each solve (a determined one
+    # converges in a few dozen evaluations) and let the gates judge the result.
+    x1, _ = robust_lm(resid, jac, theta0, f_scale, max_nfev=STAGE1_MAX_NFEV)
     # Second pass with the noise scale of the converged residuals (the start can be far off vertically).
     f_scale = 3.0 * robust_sigma(resid(x1), 1e-9 * field_strength)
-    x1, _ = robust_lm(resid, jac, x1, f_scale)
+    x1, _ = robust_lm(resid, jac, x1, f_scale, max_nfev=STAGE1_MAX_NFEV)
     k_start, b_start = _inverse_unpack(x1)
     return _output_error(
         m_all, d_all, k_start, b_start, field_strength, horizontal, z_expected, used, max_samples, convention

@@ -213,12 +213,15 @@ def robust_lm(
     robust: bool = True,
     max_outer: int = 8,
     xtol: float = 1e-10,
+    max_nfev: int | None = None,
 ) -> tuple[FloatArray, FloatArray]:
     """Levenberg–Marquardt (``scipy.optimize.least_squares``, MINPACK) with a robust Cauchy loss by IRLS.
 
     Each outer pass fixes the weights ``w_i`` at the current residuals and solves the weighted problem
     ``min Σ w_i r_i²`` with LM; the fixed point is the Cauchy M-estimate. MINPACK's LM works on a QR of the Jacobian
     and, unlike the trust-region-reflective solver (which takes an SVD each step), stays fast for tall problems.
+
+    ``max_nfev`` bounds the evaluations of each LM solve (None: MINPACK's default, 100 × (parameters + 1)).
 
     Returns:
         ``(x, weights)`` at the solution.
@@ -234,6 +237,7 @@ def robust_lm(
             jac=(lambda th, sw=sw: sw[:, None] * jac(th)) if jac is not None else "2-point",
             method="lm",
             xtol=xtol,
+            max_nfev=max_nfev,
         )
         change = np.abs(res.x - x)
         x = res.x

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import csv
 import io
+from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Annotated, Any
 
@@ -20,14 +21,36 @@ if TYPE_CHECKING:
         FloatArray,  # the fit (scipy) is imported when the command runs, so `headingkit --help` starts fast
     )
 
-#: Plausible earth-field strength per unit label; ``raw`` skips the check.
+#: µT per unit of each field unit label; ``raw`` (sensor counts) has none.
+UNIT_IN_UT: dict[str, float | None] = {"uT": 1.0, "nT": 1e-3, "G": 100.0, "mG": 0.1, "T": 1e6, "raw": None}
+
+#: Plausible earth-field strength per unit label (10–100 µT); ``raw`` skips the check.
 PLAUSIBLE_FIELD: dict[str, tuple[float, ...]] = {
-    "uT": (10.0, 100.0),
-    "nT": (1e4, 1e5),
-    "G": (0.1, 1.0),
-    "mG": (100.0, 1000.0),
-    "raw": (),
+    u: (() if f is None else (10.0 / f, 100.0 / f)) for u, f in UNIT_IN_UT.items()
 }
+
+OPTIONAL_COLUMNS: dict[str, tuple[str, ...]] = {
+    "acc": ("ax", "ay", "az"),
+    "gyr": ("gx", "gy", "gz"),
+    "t": ("t",),
+    "position": ("lat", "lon"),
+    "course": ("cog_deg", "sog_mps"),
+}
+"""Optional column groups of the input CSV: accelerometer (m/s²), gyro (rad/s), time (s), GNSS position (deg) and
+GNSS course/speed over ground (deg from true north, m/s) — each all or none."""
+
+
+@dataclass(frozen=True, slots=True)
+class CalibrationSamples:
+    """The columns of an input CSV: ``mag`` (N, 3) and each optional group (None when absent)."""
+
+    mag: FloatArray
+    acc: FloatArray | None = None
+    gyr: FloatArray | None = None
+    t: FloatArray | None = None
+    position: FloatArray | None = None
+    course: FloatArray | None = None
+
 
 DEMO_LOCATION = (48.137, 11.575)
 """Demo location (lat, lon deg): Munich."""
@@ -35,11 +58,12 @@ DEMO_YEAR = 2026.0
 """Fixed decimal year of the demo field, for determinism."""
 
 
-def read_samples_csv(path: Path) -> tuple[FloatArray, FloatArray | None]:
-    """Read ``mx,my,mz`` (and ``ax,ay,az`` when all present) from a CSV with a header row.
+def read_samples_csv(path: Path) -> CalibrationSamples:
+    """Read ``mx,my,mz`` and the optional groups of :data:`OPTIONAL_COLUMNS` from a CSV with a header row.
 
-    Empty cells and ``nan``/``inf`` become non-finite values (dropped and counted by the fit); text that is not a
-    number, a missing column or a row of the wrong length is an :class:`InputError` naming file and line.
+    Empty cells and ``nan``/``inf`` become non-finite values (dropped and counted by the fit; between GNSS fixes
+    the GNSS columns are empty); text that is not a number, a missing column, a group given in part or a row of
+    the wrong length is an :class:`InputError` naming file and line.
     """
     import numpy as np
 
@@ -58,9 +82,15 @@ def read_samples_csv(path: Path) -> tuple[FloatArray, FloatArray | None]:
     if missing:
         raise InputError(f"{path}: header {','.join(header)!r} lacks column(s) {', '.join(missing)}")
     want = ["mx", "my", "mz"]
-    has_acc = all(c in header for c in ("ax", "ay", "az"))
-    if has_acc:
-        want += ["ax", "ay", "az"]
+    groups: dict[str, slice] = {}
+    for name, cols in OPTIONAL_COLUMNS.items():
+        present = [c for c in cols if c in header]
+        if present and len(present) < len(cols):
+            lacking = ", ".join(c for c in cols if c not in header)
+            raise InputError(f"{path}: header has {', '.join(present)} but not {lacking} (give all of them or none)")
+        if present:
+            groups[name] = slice(len(want), len(want) + len(cols))
+            want += list(cols)
     idx = [header.index(c) for c in want]
     rows: list[list[float]] = []
     try:
@@ -82,7 +112,49 @@ def read_samples_csv(path: Path) -> tuple[FloatArray, FloatArray | None]:
     if not rows:
         raise InputError(f"{path}: no data rows after the header")
     data = np.array(rows, dtype=float)
-    return data[:, :3], (data[:, 3:6] if has_acc else None)
+    parts = {name: (data[:, sl] if name != "t" else data[:, sl.start]) for name, sl in groups.items()}
+    return CalibrationSamples(mag=data[:, :3], **parts)
+
+
+def reference_field(
+    units: str,
+    field_strength: float | None,
+    dip_deg: float | None,
+    location: tuple[float, float] | None,
+    source: str,
+) -> tuple[float | None, float | None, dict[str, Any]]:
+    """``(H, dip, info)``: the WMM field at ``location`` (lat, lon deg) converted to the input's unit, where not
+    given explicitly. With ``raw`` counts only the dip is taken (the fit then scales ``H`` from the data)."""
+    if location is None:
+        return field_strength, dip_deg, {}
+    from headingkit.fusion.wmm import earth_field
+
+    field = earth_field(*location)
+    per_ut = UNIT_IN_UT[units]
+    info = {"wmm": f"H {field.field_strength_ut:.2f} µT, dip {field.dip_deg:.2f}° at {location[0]:.5g}, "
+            f"{location[1]:.5g} ({source})"}  # fmt: skip
+    if per_ut is None:
+        info["wmm"] += "; raw counts: the dip only"
+    elif field_strength is None:
+        field_strength = field.field_strength_ut / per_ut
+        if units != "uT":
+            info["wmm"] += f" = {field_strength:.6g} {units}"
+    return field_strength, (field.dip_deg if dip_deg is None else dip_deg), info
+
+
+def _location(
+    samples: CalibrationSamples | None, lat: float | None, lon: float | None
+) -> tuple[tuple[float, float] | None, str]:
+    """The location for WMM: the options, else the median of the CSV's lat,lon columns."""
+    if (lat is None) != (lon is None):
+        raise ConfigError("--lat-deg and --lon-deg go together")
+    if lat is not None and lon is not None:
+        return (lat, lon), "--lat-deg/--lon-deg"
+    pos = None if samples is None else samples.position
+    if pos is not None and np.isfinite(pos).all(axis=1).any():
+        ok = np.isfinite(pos).all(axis=1)
+        return (float(np.median(pos[ok, 0])), float(np.median(pos[ok, 1]))), "median of the lat,lon columns"
+    return None, ""
 
 
 def summary(cal: Calibration, *, out: Path | None = None, extra: dict[str, Any] | None = None) -> dict[str, Any]:
@@ -178,7 +250,7 @@ def register(app: typer.Typer) -> None:
             Path | None,
             typer.Argument(
                 metavar="INPUT",
-                help="CSV with header mx,my,mz (optional t, ax,ay,az, gx,gy,gz).",
+                help="CSV with header mx,my,mz (optional t, ax,ay,az, gx,gy,gz, lat,lon, cog_deg,sog_mps).",
                 exists=True,
                 dir_okay=False,
             ),
@@ -190,7 +262,11 @@ def register(app: typer.Typer) -> None:
         ] = None,
         dip_deg: Annotated[float | None, typer.Option("--dip-deg", help="Expected dip, deg (ground model).")] = None,
         lat_deg: Annotated[
-            float | None, typer.Option("--lat-deg", help="Latitude, deg: H and dip from WMM (input in µT).")
+            float | None,
+            typer.Option(
+                "--lat-deg",
+                help="Latitude, deg: H and dip from WMM, in the input's unit (default: the CSV's lat,lon columns).",
+            ),
         ] = None,
         lon_deg: Annotated[float | None, typer.Option("--lon-deg", help="Longitude, deg (with --lat-deg).")] = None,
         units: Annotated[str, typer.Option(help=f"Field unit of the input: {', '.join(PLAUSIBLE_FIELD)}.")] = "uT",
@@ -218,32 +294,23 @@ def register(app: typer.Typer) -> None:
             raise ConfigError(f"--units {units!r}: must be one of {', '.join(PLAUSIBLE_FIELD)}")
         if demo == (input_csv is not None):
             raise InputError("give either INPUT or --demo")
-        extra: dict[str, Any] = {}
-        if (lat_deg is None) != (lon_deg is None):
-            raise ConfigError("--lat-deg and --lon-deg go together")
-        if lat_deg is not None and lon_deg is not None:
-            if units != "uT":
-                raise ConfigError(f"--lat-deg/--lon-deg give the WMM field in µT, but --units is {units!r}")
-            from headingkit.fusion.wmm import earth_field
-
-            field = earth_field(lat_deg, lon_deg)
-            field_strength = field.field_strength_ut if field_strength is None else field_strength
-            dip_deg = field.dip_deg if dip_deg is None else dip_deg
-            extra["wmm"] = f"H {field.field_strength_ut:.2f} µT, dip {field.dip_deg:.2f}° at {lat_deg}, {lon_deg}"
-        acc: FloatArray | None
-        if demo:
+        samples = read_samples_csv(input_csv) if input_csv is not None else None
+        location, where = _location(samples, lat_deg, lon_deg)
+        field_strength, dip_deg, extra = reference_field(units, field_strength, dip_deg, location, where)
+        if samples is None:
             mag, acc, h_demo, dip_demo, extra = _demo(seed)
+            samples = CalibrationSamples(mag=mag, acc=acc)
             field_strength = field_strength if field_strength is not None else h_demo
             dip_deg = dip_deg if dip_deg is not None else dip_demo
-        else:
-            assert input_csv is not None  # narrowed by the check above
-            mag, acc = read_samples_csv(input_csv)
         settings = FitSettings(field_range=PLAUSIBLE_FIELD[units], ground_convention=ground_convention)
         if not json_out:
-            stderr.print(f"fitting {len(mag)} samples…", highlight=False)
+            stderr.print(f"fitting {len(samples.mag)} samples…", highlight=False)
+        aided = samples.gyr is not None and samples.t is not None and samples.acc is not None
         cal = fit(
-            mag, accel=acc, model=model, field_strength=field_strength, dip_deg=dip_deg, settings=settings, units=units
-        )
+            samples.mag, accel=samples.acc, gyro=samples.gyr if aided else None, t=samples.t if aided else None,
+            model=model, field_strength=field_strength, dip_deg=dip_deg, settings=settings, units=units,
+        )  # fmt: skip
+        mag = samples.mag
         if demo and field_strength is not None and dip_deg is not None:  # always set by the demo
             extra["demo_max_heading_error_deg"] = round(_demo_heading_check(cal, field_strength, dip_deg), 4)
         if plot is not None:  # the report first: a failure leaves neither file

@@ -53,6 +53,7 @@ def _print(res: RecalibrationResult, *, written: Path | None, backup: Path | Non
                 "heading change",
                 f"mean {hc['mean_deg']:+.2f}°, RMS {hc['rms_deg']:.2f}°, max {hc['max_abs_deg']:.2f}° (tilt heading)",
             )
+    _yaw_rows(table, res)
     if res.heading_vs_reference:
         ref = res.heading_vs_reference
         old = f"{ref['old_rmse_deg']:.2f}° current → " if "old_rmse_deg" in ref else ""
@@ -66,6 +67,24 @@ def _print(res: RecalibrationResult, *, written: Path | None, backup: Path | Non
         print_fact("calibration not written (use --out FILE or --write)")
     if report is not None:
         print_fact(f"wrote {report}")
+
+
+def _yaw_rows(table: Table, res: RecalibrationResult) -> None:
+    """Where the yaw came from, the mounting yaw, and the course − heading offsets."""
+    table.add_row("yaw reference", res.yaw_reference)
+    if res.mounting is not None:
+        m = res.mounting
+        state = "fitted: the calibration is for this mounting" if m.applied else "not applied (use --fit-mounting)"
+        table.add_row(
+            "mounting yaw",
+            f"{m.yaw_deg:.2f}° ± {m.sigma_deg:.2f}° (change {m.change_deg:+.2f}°, {m.windows} windows; {state})",
+        )
+    elif res.mounting_note:
+        table.add_row("mounting yaw", res.mounting_note)
+    if res.course_offset:
+        c = res.course_offset
+        now = f"current {c['current_deg']:+.2f}° → " if "current_deg" in c else ""
+        table.add_row("course − heading", f"{now}new {c['new_deg']:+.2f}° ± {c['new_sigma_deg']:.2f}° (GNSS fixes)")
 
 
 def register(app: typer.Typer) -> None:
@@ -87,6 +106,14 @@ def register(app: typer.Typer) -> None:
         write: Annotated[
             bool, typer.Option(help="Replace the vehicle's calibration file (atomically; the old one is kept).")
         ] = False,
+        fit_mounting: Annotated[
+            bool,
+            typer.Option(
+                "--fit-mounting",
+                help="Fit the IMU's mounting yaw from GNSS course and speed too; with --write also replace the "
+                "vehicle config's [mounting] (the old file is kept).",
+            ),
+        ] = False,
         report: Annotated[Path | None, typer.Option(help="Write a report PNG here.")] = None,
         force: Annotated[bool, typer.Option("--force", help="Replace existing --out / --report files.")] = False,
         json_out: Annotated[bool, typer.Option("--json", help="Print the result as JSON.")] = False,
@@ -94,6 +121,11 @@ def register(app: typer.Typer) -> None:
         """Fit a new calibration from recorded data; --write replaces the vehicle's calibration file."""
         if out is not None and write:
             raise InputError("give --out FILE or --write, not both")
+        if fit_mounting and out is not None:
+            raise InputError(
+                "--fit-mounting changes the vehicle config's [mounting] too: use it with --write (or alone to see "
+                "the figures), not with --out"
+            )
         if model not in OFFLINE_MODELS:
             raise InputError(f"--model {model!r}: use one of {', '.join(OFFLINE_MODELS)}")
         if out is not None:
@@ -103,6 +135,7 @@ def register(app: typer.Typer) -> None:
         from headingkit.calibration import Calibration
         from headingkit.config import load_config
         from headingkit.offline import load_drive, recalibrate, select_samples, write_calibration, write_report
+        from headingkit.vehicle import write_mounting
 
         config = load_config(vehicle)
         current = None
@@ -113,14 +146,16 @@ def register(app: typer.Typer) -> None:
                 raise ConfigError(f"{config.calibration_path}: {err}") from err
         drive = load_drive(logs, config)
         selected, text = select_samples(drive, start=start, end=end, where=where)
-        res = recalibrate(selected, config, current, model=model, selection=text)
+        res = recalibrate(selected, config, current, model=model, selection=text, fit_mounting=fit_mounting)
         if current is None:
             res.warnings.append(f"no current calibration ({config.calibration_path} does not exist)")
-        written = backup = None
+        written = backup = mounting_backup = None
         if out is not None:
             res.calibration.save(out)
             written = out
         elif write:
+            if res.mounting is not None and res.mounting.applied:
+                mounting_backup = write_mounting(config, res.mounting.rotation)  # validated before anything is written
             backup = write_calibration(res.calibration, config.calibration_path)
             written = config.calibration_path
         report_path = None
@@ -132,7 +167,11 @@ def register(app: typer.Typer) -> None:
             payload = res.to_dict()
             payload["written"] = str(written) if written is not None else None
             payload["backup"] = str(backup) if backup is not None else None
+            payload["mounting_written"] = mounting_backup is not None
+            payload["config_backup"] = str(mounting_backup) if mounting_backup is not None else None
             payload["report"] = str(report_path) if report_path is not None else None
             print_json(payload)
             return
         _print(res, written=written, backup=backup, report=report_path)
+        if mounting_backup is not None:
+            stdout.print(f"  wrote [mounting] of {config.path} (previous kept as {mounting_backup})")

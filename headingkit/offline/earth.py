@@ -25,7 +25,7 @@ from headingkit.calibration.coverage import coverage
 from headingkit.conventions import FloatArray, quat_from_euler, quat_to_matrix
 from headingkit.errors import CalibrationError
 
-__all__ = ["azimuth_coverage", "body_field", "fit_earth"]
+__all__ = ["azimuth_coverage", "body_field", "fit_earth", "split_rotation"]
 
 MIN_SAMPLES = 50
 """Fewest samples the earth-frame fit accepts."""
@@ -47,7 +47,7 @@ def azimuth_coverage(vectors: FloatArray, n_sectors: int = 16) -> float:
     return float(np.unique(cells).size / n_sectors)
 
 
-def _split(k: FloatArray) -> tuple[FloatArray, FloatArray]:
+def split_rotation(k: FloatArray) -> tuple[FloatArray, FloatArray]:
     """``K = R L`` with ``R`` a proper rotation and ``L`` lower-triangular with a positive diagonal."""
     # K = R L  ⇔  Kᵀ = Lᵀ Rᵀ (upper-triangular × orthogonal): an RQ decomposition of Kᵀ, done as a QR of the
     # row-reversed transpose.
@@ -120,7 +120,7 @@ def fit_earth(
             "the attitude and the magnetometer do not agree (wrong mounting, location or attitude source?)",
         )
     k: FloatArray = np.asarray(np.linalg.inv(forward), dtype=float)
-    rot, lower = _split(k)
+    rot, lower = split_rotation(k)
     # Parameter covariance: per output axis j, θ_j = (M_j0, M_j1, M_j2, b_j) with Cov = σ² (Xᵀ W X)⁻¹.
     xtwx = (design * w[:, None]).T @ design
     block = np.asarray(sigma**2 * np.linalg.inv(xtwx), dtype=float)

@@ -21,6 +21,7 @@ logged EKF attitude, or the accelerometer (centripetal and longitudinal accelera
 from __future__ import annotations
 
 import dataclasses
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -29,13 +30,23 @@ import numpy as np
 
 from headingkit.calibration import Calibration, FitSettings, fit
 from headingkit.calibration.coverage import coverage, spread
+from headingkit.calibration.gravity import estimate_gravity
 from headingkit.calibration.sampling import tilt_heading_deg
 from headingkit.config import VehicleConfig
-from headingkit.conventions import STANDARD_GRAVITY, FloatArray, quat_from_euler, quat_to_matrix, wrap_180
+from headingkit.conventions import (
+    STANDARD_GRAVITY,
+    FloatArray,
+    quat_from_euler,
+    quat_to_matrix,
+    rotation_z,
+    wrap_180,
+)
 from headingkit.errors import CalibrationError, ConfigError, InputError
 from headingkit.fusion.wmm import EarthField
+from headingkit.gnss import GnssCourse, course_references, heading_offset
 from headingkit.offline.data import Attitude, DriveData
 from headingkit.offline.earth import azimuth_coverage, body_field, fit_earth
+from headingkit.offline.gnss_yaw import GnssHeading, euler_deg_zyx, gnss_heading, in_turned_body, mounting_yaw
 from headingkit.offline.models import OFFLINE_MODELS
 from headingkit.recal.buffer import BufferData
 from headingkit.recal.persist import persist_calibration
@@ -77,10 +88,15 @@ class RecalibrationResult:
     heading_old: FloatArray = field(default_factory=lambda: np.zeros(0))
     heading_new: FloatArray = field(default_factory=lambda: np.zeros(0))
     heading_reference: FloatArray | None = None
+    yaw_reference: str = "none: the calibration's rotation about the vertical is a frame convention"
+    mounting: MountingFit | None = None
+    mounting_note: str = ""
+    course_offset: dict[str, float] = field(default_factory=dict)
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready summary (no per-sample arrays)."""
         cal = self.calibration
+        mount = self.mounting
         out: dict[str, Any] = {
             "model": self.model,
             "reason": self.reason,
@@ -98,6 +114,14 @@ class RecalibrationResult:
             "heading_vs_reference": self.heading_vs_reference,
             "warnings": self.warnings,
             "calibration": cal.to_dict(),
+            "yaw_reference": self.yaw_reference,
+            "yaw_observable": not self.yaw_reference.startswith("none"),
+            "mounting_yaw_deg": None if mount is None else mount.yaw_deg,
+            "mounting_yaw_sigma_deg": None if mount is None else mount.sigma_deg,
+            "mounting_yaw_change_deg": None if mount is None else mount.change_deg,
+            "mounting_fitted": mount is not None and mount.applied,
+            "mounting_note": self.mounting_note,
+            "course_offset": self.course_offset,
         }
         if self.earth is not None:
             out["earth_field"] = {
@@ -106,6 +130,26 @@ class RecalibrationResult:
                 "declination_deg": self.earth.declination_deg,
             }
         return out
+
+
+@dataclass(frozen=True, slots=True)
+class MountingFit:
+    """The IMU's mounting yaw fitted against GNSS (:func:`headingkit.offline.gnss_yaw.mounting_yaw`).
+
+    Attributes:
+        yaw_deg: the yaw of the corrected mounting (the ``[mounting] yaw_deg`` to configure), deg.
+        change_deg: the correction ``ε`` turning the configured body into the vehicle's axes, deg.
+        sigma_deg: its standard error, deg. windows: 1 s windows it rests on.
+        rotation: the corrected ``R_bs`` (3 × 3). applied: the calibration was expressed in the corrected body
+            frame (``fit_mounting``): it must then be used with this mounting.
+    """
+
+    yaw_deg: float
+    change_deg: float
+    sigma_deg: float
+    windows: int
+    rotation: FloatArray
+    applied: bool = False
 
 
 def _rotation_nb(att: Attitude, *, with_heading: bool) -> FloatArray:
@@ -224,8 +268,14 @@ def recalibrate(
     model: str = "auto",
     selection: str = "",
     settings: FitSettings | None = None,
+    fit_mounting: bool = False,
 ) -> RecalibrationResult:
     """Fit a calibration (body frame) from the drive's samples and compare it with ``current``.
+
+    With GNSS course in the log the yaw is observable (:mod:`headingkit.offline.gnss_yaw`): ``auto`` (and
+    ``earth``) fit against a heading from the gyro anchored to the course — never ``/truth/*`` — and the mounting
+    yaw is estimated from the accelerations; ``fit_mounting`` expresses the calibration in the corrected body frame
+    (the result's :attr:`RecalibrationResult.mounting` then says which mounting it needs).
 
     Raises:
         ConfigError: unknown model.
@@ -243,11 +293,11 @@ def recalibrate(
     grav, gravity_source, att_used = _gravity(drive, acc, gyr)
     reference = drive.truth if _has(drive.truth, heading=True) else None
     _check_turns(drive, gyr, acc, model)
-    if model == "hard-iron":
-        cal = _fit_hard_iron(drive.t, mag, grav, current, earth)
-        chosen, why = model, cal.reason
-    else:
-        cal, chosen, why = _fit(drive, mag, grav, model, earth, reference, settings, warnings)
+    cal, chosen, why, yaw_reference = _choose_fit(drive, config, current, gyr, mag, grav, model, earth, reference,
+                                                  settings, warnings)  # fmt: skip
+    mounting, mounting_note = _mounting(drive, config, gyr, acc, fit_mounting)
+    if mounting is not None and fit_mounting:
+        cal = in_turned_body(cal, math.radians(mounting.change_deg))
     warnings.extend(cal.warnings)
     # attitude for heading comparisons: the one used for gravity, else tilt from the accelerometer
     if att_used is not None:
@@ -291,6 +341,10 @@ def recalibrate(
         heading_old=h_old,
         heading_new=h_new,
         heading_reference=h_ref,
+        yaw_reference=yaw_reference,
+        mounting=mounting,
+        mounting_note=mounting_note,
+        course_offset=_course_offsets(drive, config, current, cal, mounting, mag, gyr, earth),
     )
 
 
@@ -429,3 +483,153 @@ def write_calibration(calibration: Calibration, path: Path) -> Path | None:
         return persist_calibration(calibration, path)
     except OSError as err:
         raise ConfigError(f"cannot replace the calibration {path} (old one kept): {err}") from err
+
+
+# ------------------------------------------------------------------------------------------------ GNSS yaw
+def _course(drive: DriveData, config: VehicleConfig, gyr: FloatArray) -> GnssCourse | None:
+    """The drive's fixes judged as heading references (yaw rate from the gyro at each fix), or None without."""
+    if drive.gnss is None or not len(drive.gnss):
+        return None
+    k = np.clip(np.searchsorted(drive.t, drive.gnss.t), 0, len(drive.t) - 1)
+    return course_references(drive.gnss, gyr[k, 2], config.gnss)
+
+
+def _gnss_heading(
+    drive: DriveData,
+    config: VehicleConfig,
+    gyr: FloatArray,
+    earth: EarthField | None,
+    current: Calibration | None,
+    warnings: list[str],
+) -> tuple[Attitude, GnssHeading] | None:
+    """The EKF's roll and pitch with a true heading from the gyro anchored to GNSS course, or None (no GNSS,
+    no location, or too few straight stretches: said in a warning)."""
+    course = _course(drive, config, gyr)
+    if course is None or earth is None:
+        return None
+    att = drive.attitude if drive.attitude is not None and _has(drive.attitude) else None
+    if att is None:
+        att = ekf_attitude(drive, config, current)
+    anchored = gnss_heading(drive.t, gyr, att.roll_deg, att.pitch_deg, course)
+    if anchored is None or anchored.covered.sum() < 100:
+        warnings.append(
+            f"GNSS course: {int(course.valid.sum())} usable fixes in fewer than two straight stretches: not enough "
+            "to anchor the heading (drive straight at ≥ 3 m/s between the turns)"
+        )
+        return None
+    return att, anchored
+
+
+def _fit_gnss(
+    mag: FloatArray, earth: EarthField | None, anchored: tuple[Attitude, GnssHeading], warnings: list[str]
+) -> tuple[Calibration, str, str]:
+    """The earth-frame fit against the GNSS-anchored heading (the samples it covers)."""
+    if earth is None:  # pragma: no cover - _gnss_heading returns None without a location
+        raise CalibrationError("missing_reference", "the earth model needs the vehicle's [location] for WMM")
+    att, heading = anchored
+    use = heading.covered
+    expected = body_field(att.roll_deg[use], att.pitch_deg[use], heading.heading_deg[use], earth.ned_ut(magnetic=False))
+    cal = fit_earth(mag[use], expected, field_strength=earth.field_strength_ut, dip_deg=earth.dip_deg)
+    why = (
+        f"auto: GNSS course in the log → earth-frame field-vector fit against WMM with the {att.source} roll and "
+        f"pitch and a heading from the gyro anchored to the course ({heading.stretches} straight stretches, anchor "
+        f"RMS {heading.anchor_rms_deg:.2f}°): hard iron incl. z, soft iron and the full rotation, yaw included"
+    )
+    if not use.all():
+        warnings.append(f"{int((~use).sum())} samples before the first / after the last straight stretch left out")
+    return dataclasses.replace(cal, reason=why), "earth", why
+
+
+def _yaw_reference(chosen: str, reference: Attitude | None) -> str:
+    if chosen == "earth" and reference is not None:
+        return f"{reference.source} (a reference attitude: simulation truth or an external INS)"
+    return "none: no GNSS course — the calibration's rotation about the vertical is a frame convention (unobservable)"
+
+
+def _mounting(
+    drive: DriveData, config: VehicleConfig, gyr: FloatArray, acc: FloatArray, fit: bool
+) -> tuple[MountingFit | None, str]:
+    """The mounting yaw from the accelerations against GNSS speed (None and why when it cannot be had)."""
+    if drive.gnss is None or not len(drive.gnss):
+        note = "unobservable: no GNSS course and speed in the log (the mounting yaw needs them)"
+    else:
+        # Gravity from the gyro-aided estimate, not the EKF: an EKF that removes the turn and brake accelerations
+        # along the wrongly mounted axes tilts with them, and that tilt would pull the estimate back towards zero.
+        down = estimate_gravity(drive.t, gyr, acc).down
+        roll = np.degrees(np.arctan2(down[:, 1], down[:, 2]))
+        pitch = np.degrees(np.arctan2(-down[:, 0], np.hypot(down[:, 1], down[:, 2])))
+        est = mounting_yaw(drive.t, gyr, acc, roll, pitch, drive.gnss)
+        if est is not None:
+            r_new = rotation_z(est.change_rad) @ np.asarray(config.mounting.rotation, dtype=float)
+            fitted = MountingFit(
+                yaw_deg=euler_deg_zyx(r_new)[2],
+                change_deg=math.degrees(est.change_rad),
+                sigma_deg=math.degrees(est.sigma_rad),
+                windows=est.windows,
+                rotation=r_new,
+                applied=fit,
+            )
+            return fitted, ""
+        note = "unobservable: too few manoeuvres at speed with GNSS (brake, accelerate and turn both ways)"
+    if fit:
+        raise CalibrationError("missing_reference", f"cannot fit the mounting yaw: {note}")
+    return None, note
+
+
+def _course_offsets(
+    drive: DriveData,
+    config: VehicleConfig,
+    current: Calibration | None,
+    new: Calibration,
+    mounting: MountingFit | None,
+    mag: FloatArray,
+    gyr: FloatArray,
+    earth: EarthField | None,
+) -> dict[str, float]:
+    """Course − tilt heading (deg, robust mean ± σ) at the usable fixes, with the current and the new calibration."""
+    course = _course(drive, config, gyr)
+    att = drive.attitude if _has(drive.attitude) else None
+    if course is None or att is None or not course.valid.any():
+        return {}
+    k = np.clip(np.searchsorted(drive.t, course.t[course.valid]), 0, len(drive.t) - 1)
+    roll, pitch = np.radians(att.roll_deg[k]), np.radians(att.pitch_deg[k])
+    fixed = config.location.declination_deg
+    decl = math.radians(fixed if fixed is not None else (earth.declination_deg if earth is not None else 0.0))
+    out: dict[str, float] = {"fixes": float(k.size)}
+    new_mag = (
+        mag[k] if mounting is None or not mounting.applied else mag[k] @ rotation_z(math.radians(mounting.change_deg)).T
+    )
+    for name, cal, m in (("current", current, mag[k]), ("new", new, new_mag)):
+        if cal is None:
+            continue
+        heading = np.radians(_heading(cal, m, roll, pitch)) + decl
+        off = heading_offset(course.t[course.valid], course.course_rad[course.valid] - heading)
+        out[f"{name}_deg"] = math.degrees(off.offset_rad)
+        out[f"{name}_sigma_deg"] = math.degrees(off.sigma_rad)
+    return out
+
+
+def _choose_fit(
+    drive: DriveData,
+    config: VehicleConfig,
+    current: Calibration | None,
+    gyr: FloatArray,
+    mag: FloatArray,
+    grav: FloatArray,
+    model: str,
+    earth: EarthField | None,
+    reference: Attitude | None,
+    settings: FitSettings,
+    warnings: list[str],
+) -> tuple[Calibration, str, str, str]:
+    """The fit of ``model``: ``(calibration, model chosen, why, where its yaw came from)`` — GNSS course when the
+    log has it (``auto``/``earth``), else :func:`_fit` (or the hard-iron refit)."""
+    if model == "hard-iron":
+        cal = _fit_hard_iron(drive.t, mag, grav, current, earth)
+        return cal, model, cal.reason, "the current calibration's (only the hard iron is refitted)"
+    anchored = _gnss_heading(drive, config, gyr, earth, current, warnings) if model in ("auto", "earth") else None
+    if anchored is not None:
+        cal, chosen, why = _fit_gnss(mag, earth, anchored, warnings)
+        return cal, chosen, why, f"GNSS course ({anchored[1].stretches} straight stretches, {anchored[1].fixes} fixes)"
+    cal, chosen, why = _fit(drive, mag, grav, model, earth, reference, settings, warnings)
+    return cal, chosen, why, _yaw_reference(chosen, reference)

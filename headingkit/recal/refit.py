@@ -36,6 +36,7 @@ from typing import Any
 
 import numpy as np
 
+from headingkit.calibration.fitting import FitSettings
 from headingkit.errors import CalibrationError
 from headingkit.fusion.wmm import EarthField
 from headingkit.recal.buffer import BufferData, CoverageBuffer
@@ -90,9 +91,11 @@ def fit_candidate(
         return keep_alignment(cand, incumbent)
     if dip is not None and int(ok.sum()) >= 10:
         try:  # the ground model needs gravity: only the samples the EKF did not reject for dynamics
+            # the gate judges the estimation noise (more data shrinks it), not the yaw no ring fit can see
             return _calibration_fit(
-                data.mag[ok], accel=data.acc[ok], model="ground", field_strength=strength, dip_deg=math.degrees(dip)
-            )
+                data.mag[ok], accel=data.acc[ok], model="ground", field_strength=strength, dip_deg=math.degrees(dip),
+                settings=FitSettings(unobservable_yaw_deg=0.0),
+            )  # fmt: skip
         except CalibrationError:
             pass  # typically "poorly_determined" on a partial ring: fall back to the 3-parameter update
     return fit_hard_iron_update(data, incumbent, field_strength=strength, dip_rad=dip)

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from headingkit.calibration import fit
+from headingkit.calibration import FitSettings, fit
 from headingkit.calibration.sampling import SEED_SOFT_IRON, sample_static, tilt_heading_deg
 from headingkit.conventions import field_ned, quat_to_euler, rotation_z
 from headingkit.errors import CalibrationError
@@ -63,7 +63,8 @@ def test_planar_data_refuses_sphere_models_by_name(drive, model: str) -> None:
 
 
 def test_ground_model_full_hard_iron_and_heading(drive) -> None:
-    cal = fit(drive.mag, accel=drive.acc, field_strength=H, dip_deg=DIP)  # auto → ground
+    # the estimation noise alone (the 1° prior on the unobservable yaw alignment is checked below)
+    cal = fit(drive.mag, accel=drive.acc, field_strength=H, dip_deg=DIP, settings=FitSettings(unobservable_yaw_deg=0.0))
     assert cal.model == "ground" and "ground" in cal.reason
     assert "lower K_c convention" in cal.reason  # the seed's K_e is lower-triangular (residual 0.09 vs 0.18 µT)
     # z hard iron within 2 % of H (issue 7 bound; measured 0.1 %), x/y within 1 %.
@@ -74,6 +75,10 @@ def test_ground_model_full_hard_iron_and_heading(drive) -> None:
     assert np.max(np.abs(err)) <= 0.5
     np.testing.assert_allclose(cal.soft_iron @ SEED_SOFT_IRON, np.eye(3), atol=5e-3)
     assert cal.expected_heading_error_deg < 0.1
+    # by default a yaw-only fit's expected error includes what such a drive cannot see: the rotation about the
+    # vertical (1° of magnetometer alignment), added in quadrature
+    default = fit(drive.mag, accel=drive.acc, field_strength=H, dip_deg=DIP)
+    assert default.expected_heading_error_deg == pytest.approx(np.hypot(cal.expected_heading_error_deg, 1.0))
 
 
 def test_ground_beats_planar_when_tilted(drive) -> None:
@@ -140,5 +145,9 @@ def test_dynamic_acceleration_is_refused_not_garbage(drive) -> None:
     acc = drive.acc.copy()
     acc[:, :2] += rng.normal(scale=2.0, size=(len(acc), 2))
     with pytest.raises(CalibrationError) as info:
-        fit(drive.mag, accel=acc, field_strength=H, dip_deg=DIP)
+        fit(drive.mag, accel=acc, model="ground", field_strength=H, dip_deg=DIP)
     assert info.value.reason in {"poorly_determined", "ill_conditioned"}
+    # auto falls back to planar (horizontal terms only) and says why and what would help
+    cal = fit(drive.mag, accel=acc, field_strength=H, dip_deg=DIP)
+    assert cal.model == "planar" and "ground fit was refused" in cal.reason
+    assert any("gx,gy,gz" in w for w in cal.warnings)
