@@ -17,13 +17,10 @@ import shutil
 import tomllib
 from pathlib import Path
 
-import numpy as np
-
 from headingkit.calibration import Calibration
 from headingkit.calibration.result import suggest_units
 from headingkit.config import VehicleConfig
-from headingkit.conventions import PLAUSIBLE_EARTH_FIELD_UT
-from headingkit.conventions import FloatArray
+from headingkit.conventions import PLAUSIBLE_EARTH_FIELD_UT, FloatArray
 from headingkit.errors import CalibrationError, ConfigError
 from headingkit.fusion.settings import FusionSettings
 from headingkit.fusion.wmm import EarthField, decimal_year, earth_field
@@ -148,6 +145,8 @@ def _unit_hint(cal: Calibration, expected_ut: float | None) -> str:
         f"; its numbers look like {unit}, not {label}: refit with `headingkit calibrate --units {unit}` (or fix the "
         "file's units)"
     )
+
+
 def write_mounting(config: VehicleConfig, rotation: FloatArray) -> Path:
     """Replace the ``[mounting]`` of the vehicle's config file with ``rotation`` (``R_bs``), keeping everything else.
 
@@ -162,6 +161,7 @@ def write_mounting(config: VehicleConfig, rotation: FloatArray) -> Path:
     Raises:
         ConfigError: the config has no file, or the edited document does not validate, or it cannot be written.
     """
+    import numpy as np
     import tomlkit
 
     from headingkit.config import parse_config

@@ -21,10 +21,11 @@ if TYPE_CHECKING:
         FloatArray,  # the fit (scipy) is imported when the command runs, so `headingkit --help` starts fast
     )
 
-#: µT per unit of each field unit label; ``raw`` (sensor counts) has none.
+#: µT per unit of each field unit label (as :data:`headingkit.conventions.MAG_UNITS_UT`, spelled out here so that
+#: ``headingkit --help`` imports no numpy); ``raw`` (sensor counts) has none.
 UNIT_IN_UT: dict[str, float | None] = {"uT": 1.0, "nT": 1e-3, "G": 100.0, "mG": 0.1, "T": 1e6, "raw": None}
 
-#: Plausible earth-field strength per unit label (10–100 µT); ``raw`` skips the check.
+#: Plausible earth-field strength per unit label (10–100 µT, the Earth's field in that unit); ``raw`` skips the check.
 PLAUSIBLE_FIELD: dict[str, tuple[float, ...]] = {
     u: (() if f is None else (10.0 / f, 100.0 / f)) for u, f in UNIT_IN_UT.items()
 }
@@ -150,6 +151,8 @@ def _location(
         raise ConfigError("--lat-deg and --lon-deg go together")
     if lat is not None and lon is not None:
         return (lat, lon), "--lat-deg/--lon-deg"
+    import numpy as np
+
     pos = None if samples is None else samples.position
     if pos is not None and np.isfinite(pos).all(axis=1).any():
         ok = np.isfinite(pos).all(axis=1)

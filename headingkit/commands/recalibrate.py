@@ -69,7 +69,7 @@ def _print(res: RecalibrationResult, *, written: Path | None, backup: Path | Non
         print_fact(f"wrote {report}")
 
 
-def _yaw_rows(table: Table, res: RecalibrationResult) -> None:
+def _yaw_rows(table: Rows, res: RecalibrationResult) -> None:
     """Where the yaw came from, the mounting yaw, and the course − heading offsets."""
     table.add_row("yaw reference", res.yaw_reference)
     if res.mounting is not None:
@@ -174,4 +174,4 @@ def register(app: typer.Typer) -> None:
             return
         _print(res, written=written, backup=backup, report=report_path)
         if mounting_backup is not None:
-            stdout.print(f"  wrote [mounting] of {config.path} (previous kept as {mounting_backup})")
+            print_fact(f"wrote [mounting] of {config.path} (previous kept as {mounting_backup})")
