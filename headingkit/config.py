@@ -21,6 +21,7 @@ error names the file, the key and what was expected. Example (see ``configs/exam
 
     [can] / [can_output] / [fusion] / [recalibration] / [recording]   # the stages' settings
     [gnss]                # when a GNSS course is a heading reference (receiver: [can.gnss])
+    [foxglove]            # the live stream of `run` (enabled, host, port)
 """
 
 from __future__ import annotations
@@ -41,7 +42,7 @@ from headingkit.fusion.settings import FusionSettings
 from headingkit.gnss import GnssSettings
 from headingkit.ranges import check_range
 from headingkit.recal.settings import RecalSettings
-from headingkit.recording.settings import RecordingSettings
+from headingkit.recording.settings import FoxgloveSettings, RecordingSettings
 from headingkit.settings_schema import build_settings, section_model, settings_to_dict
 
 _NAME_PATTERN = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]{0,63}$")
@@ -158,6 +159,7 @@ class VehicleFile(BaseModel):
     recalibration: section_model(RecalSettings) = Field(default_factory=section_model(RecalSettings))  # type: ignore[valid-type]
     recording: section_model(RecordingSettings) = Field(default_factory=section_model(RecordingSettings))  # type: ignore[valid-type]
     gnss: section_model(GnssSettings) = Field(default_factory=section_model(GnssSettings))  # type: ignore[valid-type]
+    foxglove: section_model(FoxgloveSettings) = Field(default_factory=section_model(FoxgloveSettings))  # type: ignore[valid-type]
 
     @model_validator(mode="before")
     @classmethod
@@ -185,6 +187,7 @@ class VehicleConfig:
     recalibration: RecalSettings
     recording: RecordingSettings
     gnss: GnssSettings = dataclasses.field(default_factory=GnssSettings)
+    foxglove: FoxgloveSettings = dataclasses.field(default_factory=FoxgloveSettings)
 
     def to_dict(self) -> dict[str, Any]:
         """The config as a TOML-ready dict (what goes into MCAP metadata and back into a file)."""
@@ -199,7 +202,7 @@ class VehicleConfig:
         doc["mounting"] = settings_to_dict(self.mounting)
         doc["location"] = settings_to_dict(self.location)
         doc["calibration"] = {"file": cal}
-        for key in ("can", "can_output", "fusion", "recalibration", "recording", "gnss"):
+        for key in ("can", "can_output", "fusion", "recalibration", "recording", "gnss", "foxglove"):
             doc[key] = settings_to_dict(getattr(self, key))
         return doc
 
@@ -244,6 +247,7 @@ def parse_config(document: dict[str, Any], *, source: str = "<config>", path: Pa
             recalibration=build_settings(RecalSettings, doc.recalibration),
             recording=build_settings(RecordingSettings, doc.recording),
             gnss=build_settings(GnssSettings, doc.gnss),
+            foxglove=build_settings(FoxgloveSettings, doc.foxglove),
         )
     except ConfigError as err:
         raise ConfigError(f"{source}: {err}") from err

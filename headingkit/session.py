@@ -21,6 +21,7 @@ from typing import Any
 import can
 import numpy as np
 
+from headingkit.calibration import Calibration
 from headingkit.canbus import CanSource, HeadingPublisher, ImuSample
 from headingkit.canbus.logfiles import LOG_SUFFIXES
 from headingkit.canbus.records import frames_to_columns
@@ -32,10 +33,13 @@ from headingkit.pipeline import BlockOutput, Health, Pipeline
 from headingkit.ranges import check_range
 from headingkit.recal.events import RecalState
 from headingkit.recording import Recorder
+from headingkit.recording.fanout import fan_out
+from headingkit.recording.live import LiveStream
+from headingkit.recording.settings import FoxgloveSettings
 from headingkit.recording.sink import RecordSink
 from headingkit.recording.topics import session_topics
 from headingkit.simulation import SimulatedDrive
-from headingkit.sources import LiveBus, Mode, open_mode, with_can_overrides
+from headingkit.sources import LiveBus, Mode, Simulation, open_mode, with_can_overrides
 from headingkit.vehicle import vehicle_calibration
 
 MAX_BLOCK_S = 1.0
@@ -64,11 +68,32 @@ class SessionSummary:
     exit_code: int = 0
     source_name: str = ""
     health: Health | None = None
+    live: dict[str, Any] | None = None
+    """The live stream's closing status (:meth:`~headingkit.recording.live.LiveStatus.to_dict`), None without one."""
+    blocks: int = 0
+    block_max_s: float = 0.0
+    block_total_s: float = 0.0
+    """Blocks processed, and the longest and the total wall time from a block's samples to its last output (the
+    pipeline, the recorder, the live stream's queue, the CAN output), s."""
+    block_budget_s: float = float("inf")
+    blocks_over_budget: int = 0
+    """The time a block may take on a live bus (its data span: ``--block-ms``), s, and the blocks that took longer."""
 
     @property
     def duration_s(self) -> float:
         """Vehicle time covered, s."""
         return 0.0 if self.samples == 0 else self.t_last - self.t_first
+
+    def block_latency(self) -> dict[str, float | int]:
+        """The block figures for ``run --json``: count, mean and max ms, the budget in ms, blocks over it."""
+        mean = self.block_total_s / self.blocks if self.blocks else 0.0
+        return {
+            "blocks": self.blocks,
+            "mean_ms": round(1e3 * mean, 3),
+            "max_ms": round(1e3 * self.block_max_s, 3),
+            "budget_ms": round(1e3 * self.block_budget_s, 3),
+            "over_budget": self.blocks_over_budget,
+        }
 
 
 class TruthWriter:
@@ -134,13 +159,16 @@ def run_session(
     on_block: Callable[[BlockOutput, CanSource], None] | None = None,
     poll_s: float = 0.1,
     max_duration_s: float | None = None,
+    live: LiveStream | None = None,
 ) -> SessionSummary:
     """Consume ``source`` until it ends (replay/simulation), ``max_duration_s`` of data passed, or Ctrl-C/SIGTERM.
 
     Bad frames never stop the loop (the source counts them); a signal ends it cleanly and the recorder finishes
     its file. ``can_logger`` (a python-can ``Listener`` such as ``can.Logger("drive.asc")``) gets every raw frame.
+    ``recorder`` is every sink of the run (the recorder and the ``live`` stream fanned out); the live stream's
+    viewer notes go to ``/log`` after each block.
     """
-    summary = SessionSummary(source_name=source.name)
+    summary = SessionSummary(source_name=source.name, block_budget_s=poll_s)
     wall0 = time.monotonic()
     t_first: float | None = None
     ahead: list[can.Message] = []  # frames received after the last sample handed over: recorded with the next block
@@ -171,6 +199,9 @@ def run_session(
                     break
                 _block(pipeline, samples, fixes, recorder, truth, publisher, on_block, source, summary)
                 fixes = None
+                if live is not None and recorder is not None and summary.samples:
+                    for note in live.take_events():
+                        recorder.log("info", note, round(summary.t_last * 1e9))
             if fixes is not None and len(fixes):  # a batch without samples: the fixes wait in the pipeline
                 pipeline.process_samples([], fixes)
             if done:
@@ -267,6 +298,7 @@ def _block(
     source: CanSource,
     summary: SessionSummary,
 ) -> None:
+    started = time.perf_counter()
     _note_gaps(pipeline, samples, recorder, summary)
     out = pipeline.process_samples(samples, fixes)
     if out is None:
@@ -283,6 +315,12 @@ def _block(
         yaw_rate = float((pipeline.mounting @ samples[i].gyr)[2] - h.gyro_bias[i, 2])
         variation = pipeline.filter.declination_rad
         publisher.update(out.t[i], heading, yaw_rate, variation_deg=float(np.degrees(variation)))
+    took = time.perf_counter() - started
+    summary.blocks += 1
+    summary.block_total_s += took
+    summary.block_max_s = max(summary.block_max_s, took)
+    span = samples[-1].t - samples[0].t  # a replay's or simulation's block holds up to MAX_BLOCK_S of data
+    summary.blocks_over_budget += int(took > max(summary.block_budget_s, span))
     if summary.samples == 0:
         summary.t_first = float(out.t[0])
     summary.samples += len(out.t)
@@ -333,6 +371,7 @@ class SessionPlan:
         max_duration_s: stop after this much vehicle time, s (None: until the source ends or a signal).
         block_ms: live buses: the samples of this much wall time are processed as one block, ms (10–1000).
         force: replace an existing ``can_log``.
+        foxglove: stream every topic live to Foxglove with these settings (None: no live stream).
     """
 
     mode: Mode
@@ -346,6 +385,7 @@ class SessionPlan:
     max_duration_s: float | None = None
     block_ms: float = 100.0
     force: bool = False
+    foxglove: FoxgloveSettings | None = None
 
     def __post_init__(self) -> None:
         check_range("SessionPlan", "block_ms", self.block_ms, 10, 1000)
@@ -384,16 +424,21 @@ def check_plan_outputs(plan: SessionPlan) -> None:
         check_output_dir(plan.log_dir or Path(plan.config.recording.directory), option="--log-dir", create=False)
 
 
-def run_plan(plan: SessionPlan, *, display: Display | None = None) -> SessionOutcome:
-    """Open the plan's source, recorder and CAN log, run the session to its end, close everything.
+def run_plan(
+    plan: SessionPlan, *, display: Display | None = None, on_live: Callable[[LiveStream], None] | None = None
+) -> SessionOutcome:
+    """Open the plan's live stream, source, recorder and CAN log, run the session to its end, close everything.
 
     The recorder finishes its file and the CAN log is stopped whatever ends the session (end of data, duration,
     Ctrl-C, SIGTERM, an error); the CAN log is written to a temporary file beside ``can_log`` and renamed when the
     session ends. A session that decoded no sample leaves no recording behind (unless raw frames were recorded,
-    which are kept for inspection). ``display`` (see :data:`Display`) shows the live status while it runs.
+    which are kept for inspection). ``display`` (see :data:`Display`) shows the live status while it runs. With
+    ``plan.foxglove`` the live stream's server is listening before the source opens, and ``on_live`` is given it
+    then (e.g. to print its URL); it gets the same per-block outputs as the recorder.
 
     Raises:
-        ConfigError: the vehicle's calibration is missing, invalid or does not fit the vehicle's field.
+        ConfigError: the vehicle's calibration is missing, invalid or does not fit the vehicle's field; the live
+            stream cannot listen on its host and port, or foxglove-sdk is missing.
         OutputError, OutputExistsError: a bad ``can_log`` or recording directory.
         SourceError: the source cannot be opened.
     """
@@ -401,14 +446,38 @@ def run_plan(plan: SessionPlan, *, display: Display | None = None) -> SessionOut
     config = with_can_overrides(plan.config, plan.mode)
     calibration = vehicle_calibration(config)
     persist = plan.persist if plan.persist is not None else isinstance(plan.mode, LiveBus)
-    keep_frames = plan.record or plan.can_log is not None
+    keep_frames = plan.record or plan.can_log is not None or plan.foxglove is not None
+    truth_topics = isinstance(plan.mode, Simulation)
+    with contextlib.ExitStack() as stack:
+        live = None
+        if plan.foxglove is not None:
+            live = stack.enter_context(LiveStream(plan.foxglove, session_topics(truth=truth_topics)))
+            if on_live is not None:
+                on_live(live)
+        outcome = _run_opened(plan, config, calibration, persist, keep_frames, live, display)
+    if live is not None:
+        outcome.summary.live = live.status().to_dict()
+    return outcome
+
+
+def _run_opened(
+    plan: SessionPlan,
+    config: VehicleConfig,
+    calibration: Calibration,
+    persist: bool,
+    keep_frames: bool,
+    live: LiveStream | None,
+    display: Display | None,
+) -> SessionOutcome:
+    """The part of :func:`run_plan` after the checks and the live stream: source, recorder, CAN log, session."""
     opened = open_mode(plan.mode, config, realtime=plan.realtime, keep_frames=keep_frames)
     with opened.source as source, _can_log(plan.can_log) as can_logger:
         recorder = open_recorder(config, plan.log_dir, truth=opened.drive is not None) if plan.record else None
+        sink = fan_out(recorder, live)
         try:
-            pipeline = Pipeline(config, calibration, recorder=recorder, recalibration=plan.recalibrate, persist=persist)
+            pipeline = Pipeline(config, calibration, recorder=sink, recalibration=plan.recalibrate, persist=persist)
             truth = None
-            if opened.drive is not None and recorder is not None:
+            if opened.drive is not None and sink is not None:
                 truth = TruthWriter(opened.drive, opened.t0)
             publisher = None
             if config.can_output.enabled and source.bus is not None:
@@ -417,8 +486,8 @@ def run_plan(plan: SessionPlan, *, display: Display | None = None) -> SessionOut
             shown = display(pipeline, source, recorder, total) if display is not None else contextlib.nullcontext()
             with shown as on_block:
                 summary = run_session(
-                    source, pipeline, recorder=recorder, truth=truth, publisher=publisher, can_logger=can_logger,
-                    on_block=on_block, poll_s=plan.block_ms / 1000.0, max_duration_s=plan.max_duration_s,
+                    source, pipeline, recorder=sink, truth=truth, publisher=publisher, can_logger=can_logger,
+                    on_block=on_block, poll_s=plan.block_ms / 1000.0, max_duration_s=plan.max_duration_s, live=live,
                 )  # fmt: skip
         finally:
             if recorder is not None:

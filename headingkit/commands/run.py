@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import contextlib
+import dataclasses
+import functools
 import sys
 import time
 from collections.abc import Iterator
@@ -15,18 +17,30 @@ from rich.table import Table
 
 from headingkit.canbus.logfiles import LOG_SUFFIXES
 from headingkit.commands._console import print_fact, print_json, print_warning, stderr, stdout
-from headingkit.errors import InputError
+from headingkit.errors import ConfigError, InputError
 from headingkit.simulation.catalog import SCENARIOS
 
 if TYPE_CHECKING:  # the stages are imported when a command runs, so `headingkit --help` starts fast
     from headingkit.canbus import CanSource
+    from headingkit.config import VehicleConfig
     from headingkit.pipeline import BlockOutput, Pipeline
     from headingkit.recording import Recorder
+    from headingkit.recording.live import LiveStream
+    from headingkit.recording.settings import FoxgloveSettings
     from headingkit.session import BlockHook, SessionSummary
     from headingkit.sources import Mode
 
 
-def _status_table(pipeline: Pipeline, source: CanSource, recorder: Recorder | None, clock: _Clock) -> Table:
+@dataclasses.dataclass(slots=True)
+class _LiveRef:
+    """The run's live stream once it is listening (the status display shows it)."""
+
+    stream: LiveStream | None = None
+
+
+def _status_table(
+    pipeline: Pipeline, source: CanSource, recorder: Recorder | None, clock: _Clock, live: _LiveRef
+) -> Table:
     last = pipeline.last
     st = source.status()
     table = Table(show_header=False, box=None, pad_edge=False)
@@ -53,7 +67,17 @@ def _status_table(pipeline: Pipeline, source: CanSource, recorder: Recorder | No
     table.add_row("source", source_text)
     table.add_row("time", clock.text())
     table.add_row("recording", _recording_text(recorder))
+    if live.stream is not None:
+        table.add_row("foxglove", _live_text(live.stream))
     return table
+
+
+def _live_text(live: LiveStream) -> str:
+    st = live.status()
+    text = f"{escape(st.url)}   {st.viewers} viewer(s), {st.sent} messages sent"
+    if st.dropped:
+        text += f"   [yellow]{st.dropped} dropped (queue full)[/]"
+    return text
 
 
 def _recording_text(recorder: Recorder | None) -> str:
@@ -96,6 +120,8 @@ def _print_summary(summary: SessionSummary, pipeline: Pipeline, *, as_json: bool
         "recalibration_state": summary.final_state,
         "stopped_by": summary.stopped_by,
         "health": None if summary.health is None else summary.health.to_dict(),
+        "block_latency": summary.block_latency(),
+        "foxglove": summary.live,
         "last": pipeline.last,
     }
     if as_json:
@@ -119,6 +145,14 @@ def _print_summary(summary: SessionSummary, pipeline: Pipeline, *, as_json: bool
         stdout.print(f"  {summary.health.line()}", highlight=False, markup=False)
         if summary.health.diagnosis:
             print_warning(summary.health.diagnosis)
+    if summary.live is not None:
+        fox = summary.live
+        stdout.print(
+            f"  foxglove {fox['url']}: {fox['messages_sent']} messages sent to {fox['viewers_seen']} viewer(s), "
+            f"{fox['messages_dropped']} dropped (queue full)",
+            highlight=False,
+            markup=False,
+        )
     for path in summary.recordings:
         print_fact(f"recorded {path}")
     for problem in summary.recording_problems:
@@ -191,6 +225,20 @@ def register(app: typer.Typer) -> None:
             ),
         ] = 100.0,
         force: Annotated[bool, typer.Option("--force", help="Replace an existing --can-log file.")] = False,
+        foxglove: Annotated[
+            bool | None,
+            typer.Option(
+                "--foxglove/--no-foxglove",
+                help="Stream every topic live to the Foxglove app while recording (default: the config's "
+                "[foxglove] enabled; needs pip install 'headingkit[live]').",
+            ),
+        ] = None,
+        foxglove_host: Annotated[
+            str | None, typer.Option(help="Live stream: listen on this address (default: [foxglove] host, 127.0.0.1).")
+        ] = None,
+        foxglove_port: Annotated[
+            int | None, typer.Option(help="Live stream: TCP port, 0 = any free one (default: [foxglove] port, 8765).")
+        ] = None,
         quiet: Annotated[bool, typer.Option(help="No live status display.")] = False,
         json_out: Annotated[bool, typer.Option("--json", help="Print the closing summary as JSON.")] = False,
     ) -> None:
@@ -204,12 +252,16 @@ def register(app: typer.Typer) -> None:
             if not simulate_:
                 raise InputError(f"{_flag(mode)} needs --vehicle configs/<vehicle>.toml")
             vehicle = default_sim_vehicle()
+        config = load_config(vehicle)
         plan = SessionPlan(
-            mode=mode, config=load_config(vehicle), record=record, log_dir=log_dir, can_log=can_log,
+            mode=mode, config=config, record=record, log_dir=log_dir, can_log=can_log,
             recalibrate=recalibrate, persist=persist, realtime=realtime, block_ms=block_ms, force=force,
             max_duration_s=None if simulate_ else duration,
+            foxglove=_foxglove_settings(config, foxglove, foxglove_host, foxglove_port),
         )  # fmt: skip
-        outcome = run_plan(plan, display=None if quiet or json_out or not sys.stderr.isatty() else _live_status)
+        live = _LiveRef()
+        shown = None if quiet or json_out or not sys.stderr.isatty() else functools.partial(_live_status, live=live)
+        outcome = run_plan(plan, display=shown, on_live=functools.partial(_announce, live))
         _print_summary(outcome.summary, outcome.pipeline, as_json=json_out)
         if outcome.summary.exit_code:  # stopped by a signal: the recording is finished, say so by the code
             raise typer.Exit(outcome.summary.exit_code)
@@ -247,6 +299,32 @@ def _mode(
     return LiveBus(channel=can_channel, interface=interface)
 
 
+def _foxglove_settings(
+    config: VehicleConfig, enabled: bool | None, host: str | None, port: int | None
+) -> FoxgloveSettings | None:
+    """The live stream's settings: the vehicle's ``[foxglove]`` with the command line's overrides (None: off)."""
+    on = config.foxglove.enabled if enabled is None else enabled
+    if not on:
+        if host is not None or port is not None:
+            raise InputError("--foxglove-host/--foxglove-port are the live stream's: add --foxglove")
+        return None
+    try:
+        return dataclasses.replace(
+            config.foxglove,
+            enabled=True,
+            host=config.foxglove.host if host is None else host,
+            port=config.foxglove.port if port is None else port,
+        )
+    except ConfigError as err:
+        raise InputError(f"--foxglove-host/--foxglove-port: {err}") from err
+
+
+def _announce(ref: _LiveRef, live: LiveStream) -> None:
+    """Say once, on stderr, where the live stream is (a terminal or not)."""
+    ref.stream = live
+    print_fact(f"foxglove: live at {live.url}  (Foxglove app: Open connection → Foxglove WebSocket → this URL)")
+
+
 def _flag(mode: Mode) -> str:
     from headingkit.sources import LiveBus, LogReplay
 
@@ -255,23 +333,23 @@ def _flag(mode: Mode) -> str:
 
 @contextlib.contextmanager
 def _live_status(
-    pipeline: Pipeline, source: CanSource, recorder: Recorder | None, total_s: float | None
+    pipeline: Pipeline, source: CanSource, recorder: Recorder | None, total_s: float | None, *, live: _LiveRef
 ) -> Iterator[BlockHook]:
     """The live status table on stderr, refreshed at most 4 times a second while the session runs."""
     from rich.live import Live
 
     clock = _Clock(total_s)
-    with Live(_status_table(pipeline, source, recorder, clock), console=stderr, refresh_per_second=4) as live:
+    with Live(_status_table(pipeline, source, recorder, clock, live), console=stderr, refresh_per_second=4) as shown:
 
         def on_block(out: BlockOutput, src: CanSource) -> None:
             clock.seen(out)
             now = time.monotonic()
             if now - clock.refreshed >= 0.25:
                 clock.refreshed = now
-                live.update(_status_table(pipeline, src, recorder, clock))
+                shown.update(_status_table(pipeline, src, recorder, clock, live))
 
         yield on_block
-        live.update(_status_table(pipeline, source, recorder, clock))
+        shown.update(_status_table(pipeline, source, recorder, clock, live))
 
 
 class _Clock:

@@ -25,6 +25,7 @@ __all__ = [
     "frame_transform",
     "location_fix",
     "log_level",
+    "log_message",
 ]
 
 #: foxglove.LogLevel values by name (plus Python logging aliases).
@@ -51,6 +52,11 @@ def log_level(level: int | str) -> int:
         return int(level)
     # logging.DEBUG=10 … CRITICAL=50
     return max(0, min(5, int(level) // 10))
+
+
+def log_message(level: int | str, text: str, t_ns: int, *, name: str = "headingkit") -> dict[str, Any]:
+    """A ``/log`` message (foxglove.Log): ``level`` a name, a foxglove level 0..5 or a Python logging level."""
+    return {"timestamp": stamp(t_ns), "level": log_level(level), "message": str(text), "name": name}
 
 
 def can_frame(

@@ -60,17 +60,18 @@ from typing import IO, Any
 
 import numpy as np
 import tomli_w
-from mcap.well_known import MessageEncoding, SchemaEncoding
 from numpy.typing import ArrayLike
 
 from headingkit.errors import ConfigError, RecordingError
-from headingkit.recording.cdr import Layout
-from headingkit.recording.encoding import encode_message, stamp
 from headingkit.recording.mcapwriter import McapWriter, Messages
-from headingkit.recording.messages import log_level
+from headingkit.recording.messages import log_message
 from headingkit.recording.settings import RecordingSettings
 from headingkit.recording.sink import RecordSink
 from headingkit.recording.topics import get_topic, schema_bytes
+from headingkit.recording.wire import as_ns_array as _as_ns_array
+from headingkit.recording.wire import binary_layout as _binary_layout
+from headingkit.recording.wire import encode_one as _encode
+from headingkit.recording.wire import encode_rows
 
 __all__ = ["CALIBRATION_ATTACHMENT", "CONFIG_METADATA", "RECORDING_METADATA", "RETRY_S", "Recorder", "RecorderStatus"]
 
@@ -370,11 +371,9 @@ class Recorder(RecordSink):
         Raises:
             RecordingError: not a binary topic, an unknown field, a bad shape or time, or the file cannot be written.
         """
-        layout = _binary_layout(topic)
         times = _as_ns_array(t_ns, topic)
         if times.size:
-            rows = layout.encode(times, columns).view(np.uint8).reshape(times.size, -1)
-            self._append_block(topic, times, rows)
+            self._append_block(topic, times, encode_rows(topic, times, columns))
 
     def write_rows(self, topic: str, t_ns: ArrayLike, rows: np.ndarray) -> None:
         """Record already-encoded binary messages ((N, size) uint8, e.g. rows read from another recording)."""
@@ -497,9 +496,7 @@ class Recorder(RecordSink):
 
     def log(self, level: int | str, text: str, t_ns: int, *, name: str = "headingkit") -> None:
         """Record a foxglove.Log message on ``/log`` (level: name, foxglove 0..5 or Python logging level)."""
-        self.write(
-            "/log", t_ns, {"timestamp": stamp(t_ns), "level": log_level(level), "message": str(text), "name": name}
-        )
+        self.write("/log", t_ns, log_message(level, text, t_ns, name=name))
 
     def attach_calibration(self, calibration: Any, t_ns: int) -> bool:
         """Attach the active calibration (TOML) to the current file and to every file started after it.
@@ -543,12 +540,8 @@ class Recorder(RecordSink):
         """Write the topic's Schema and Channel records (outside chunks, before any message on it)."""
         spec = get_topic(topic)
         try:
-            if spec.binary:
-                schema_id = f.writer.add_schema(spec.mcap_schema_name, SchemaEncoding.ROS2, schema_bytes(topic))
-                channel_id = f.writer.add_channel(topic, MessageEncoding.CDR, schema_id)
-            else:
-                schema_id = f.writer.add_schema(spec.schema_name, SchemaEncoding.JSONSchema, schema_bytes(topic))
-                channel_id = f.writer.add_channel(topic, MessageEncoding.JSON, schema_id)
+            schema_id = f.writer.add_schema(spec.mcap_schema_name, spec.schema_encoding, schema_bytes(topic))
+            channel_id = f.writer.add_channel(topic, spec.message_encoding, schema_id)
         except OSError as err:
             raise _DiskFault(f.path, err) from err
         f.channels[topic] = channel_id
@@ -712,8 +705,7 @@ class Recorder(RecordSink):
             f"cut file(s): {cut} (readable up to their last complete chunk; `headingkit logs repair` makes finished "
             "copies)"
         )
-        message = {"timestamp": stamp(self._latest_ns), "level": log_level("warning"), "message": text,
-                   "name": "headingkit.recording"}  # fmt: skip
+        message = log_message("warning", text, self._latest_ns, name="headingkit.recording")
         channel_id = f.channels.get("/log") or self._register(f, "/log")
         seq = f.sequences[channel_id] = f.sequences[channel_id] + 1
         times = np.array([self._latest_ns], dtype=np.int64)
@@ -750,33 +742,6 @@ def _raise_for_signal(signum: int) -> None:
     if signum == signal.SIGINT:
         raise KeyboardInterrupt
     raise SystemExit(128 + signum)
-
-
-def _encode(topic: str, t_ns: int, message: Mapping[str, Any]) -> bytes:
-    """One message's bytes: the topic's binary layout when it has one, else JSON."""
-    layout = get_topic(topic).layout
-    if layout is None:
-        return encode_message(t_ns, message, topic)
-    if not isinstance(message, Mapping):
-        raise RecordingError(f"{topic}: a message must be a mapping, not {type(message).__name__}")
-    return layout.from_dict(t_ns, message).tobytes()
-
-
-def _binary_layout(topic: str) -> Layout:
-    layout = get_topic(topic).layout
-    if layout is None:
-        raise RecordingError(f"{topic} is a JSON topic; write its messages one by one with Recorder.write")
-    return layout
-
-
-def _as_ns_array(t_ns: ArrayLike, topic: str) -> np.ndarray:
-    times = np.asarray(t_ns)
-    if times.ndim != 1 or not (times.size == 0 or np.issubdtype(times.dtype, np.integer)):
-        raise RecordingError(f"{topic}: t_ns must be a 1-D array of integer nanoseconds")
-    times = times.astype(np.int64, copy=False)
-    if times.size and int(times.min()) < 0:
-        raise RecordingError(f"{topic}: MCAP log times must be ≥ 0 (got {int(times.min())})")
-    return times
 
 
 def _as_ns(t_ns: Any) -> int:

@@ -1,4 +1,4 @@
-"""Recording settings (the vehicle config's ``[recording]`` section)."""
+"""Recording settings (the vehicle config's ``[recording]`` section) and the live stream's (``[foxglove]``)."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ from dataclasses import dataclass
 from headingkit.errors import ConfigError
 from headingkit.ranges import check_range
 
-__all__ = ["COMPRESSIONS", "FSYNC_POLICIES", "RecordingSettings"]
+__all__ = ["COMPRESSIONS", "FSYNC_POLICIES", "FoxgloveSettings", "RecordingSettings"]
 
 #: Chunk compressions the recorder can write.
 COMPRESSIONS: tuple[str, ...] = ("zstd", "lz4", "none")
@@ -78,3 +78,42 @@ class RecordingSettings:
     def flush_interval_ns(self) -> int:
         """Chunk flush interval in ns."""
         return int(self.chunk_flush_interval_s * 1e9)
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class FoxgloveSettings:
+    """The live stream of ``headingkit run`` to the Foxglove app (``--foxglove``; needs ``pip install
+    'headingkit[live]'``).
+
+    Fields:
+        enabled: stream every ``run`` of this vehicle live, as if ``--foxglove`` were given. Default false.
+        host: the address the WebSocket server listens on: ``"127.0.0.1"`` (default) for this machine only,
+            ``"0.0.0.0"`` for every interface (a viewer on another machine), or one interface's address.
+        port: the TCP port; 0 picks a free one (the URL printed at the start says which). In [0, 65535], default
+            8765 (what the Foxglove app's "Open connection" proposes).
+        queue_messages: messages the live stream holds for the server while it falls behind (a replay at full
+            speed, a starved CPU); beyond that the oldest are dropped and counted — the recording never waits for
+            the live stream. In [100, 10⁷], default 50000 (≈ 25 s of every topic at 200 Hz).
+        viewer_backlog: messages the server buffers for each viewer (the Foxglove SDK's ``message_backlog_size``);
+            a viewer that falls further behind loses the oldest. In [100, 10⁶], default 10000 (≈ 5 s of every
+            topic at 200 Hz).
+    """
+
+    enabled: bool = False
+    host: str = "127.0.0.1"
+    port: int = 8765
+    queue_messages: int = 50_000
+    viewer_backlog: int = 10_000
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.enabled, bool):
+            raise ConfigError(f"foxglove.enabled (={self.enabled!r}) must be true or false")
+        host = self.host
+        if not isinstance(host, str) or not host or host != host.strip() or any(c in host for c in "/ \t"):
+            raise ConfigError(
+                f"foxglove.host (={host!r}) must be a host name or an IP address such as 127.0.0.1 or 0.0.0.0 "
+                "(no scheme, no port, no spaces)"
+            )
+        check_range("foxglove", "port", self.port, 0, 65535, integer=True, note=" (0 = any free port)")
+        check_range("foxglove", "queue_messages", self.queue_messages, 100, 10_000_000, integer=True)
+        check_range("foxglove", "viewer_backlog", self.viewer_backlog, 100, 1_000_000, integer=True)

@@ -30,6 +30,7 @@ from importlib import resources
 from typing import Any
 
 import numpy as np
+from mcap.well_known import MessageEncoding, SchemaEncoding
 
 from headingkit.errors import RecordingError
 from headingkit.recal.events import EventKind
@@ -75,6 +76,16 @@ class Topic:
     def mcap_schema_name(self) -> str:
         """The name of the MCAP Schema record: the ROS 2 type for binary topics, else ``schema_name``."""
         return self.layout.type_name if self.layout is not None else self.schema_name
+
+    @property
+    def schema_encoding(self) -> str:
+        """The schema's encoding, in the file and on the live stream: ``ros2msg`` (binary) or ``jsonschema``."""
+        return SchemaEncoding.ROS2 if self.binary else SchemaEncoding.JSONSchema
+
+    @property
+    def message_encoding(self) -> str:
+        """The messages' encoding, in the file and on the live stream: ``cdr`` (binary) or ``json``."""
+        return MessageEncoding.CDR if self.binary else MessageEncoding.JSON
 
 
 # ------------------------------------------------------------------------------------------------ building blocks
