@@ -78,6 +78,7 @@ class LiveStatus:
         sent: messages handed to the server for the viewers subscribed to their topic.
         dropped: messages dropped from the full queue (oldest first), never sent.
         queued: messages waiting in the queue now; ``max_queued`` its high-water mark, ``queue_limit`` its bound.
+        watched: the topics some viewer subscribed to now, sorted.
     """
 
     url: str
@@ -88,6 +89,7 @@ class LiveStatus:
     queued: int
     max_queued: int
     queue_limit: int
+    watched: tuple[str, ...] = ()
 
     def to_dict(self) -> dict[str, Any]:
         """Plain values for ``run --json``."""
@@ -232,10 +234,12 @@ class LiveStream(RecordSink):
     def status(self) -> LiveStatus:
         """Viewers, messages sent and dropped, the queue (see :class:`LiveStatus`)."""
         with self._viewers.lock:
-            viewers, seen = len(self._viewers.watching), self._viewers.seen
+            watching = self._viewers.watching
+            viewers, seen = len(watching), self._viewers.seen
+            watched = tuple(sorted(set().union(*watching.values()))) if watching else ()
         with self._cond:
             return LiveStatus(self.url, viewers, seen, self._sent, self._dropped, self._queued, self._max_queued,
-                              self.settings.queue_messages)  # fmt: skip
+                              self.settings.queue_messages, watched)  # fmt: skip
 
     def take_events(self) -> list[str]:
         """The viewer notes since the last call (connected, left), oldest first, for ``/log``."""

@@ -67,6 +67,9 @@ def _broken(tmp_path: Path, edit: dict[str, object] | None = None, drop: tuple[s
         ({"mounting.matrix": [[1.0, 0.0, 0.0], [0.0, 2.0, 0.0], [0.0, 0.0, 1.0]]}, None, "proper rotation"),
         ({"location.lat_deg": 123.0}, None, "location.lat_deg"),
         ({"can.profile": "canopen"}, None, "profile"),
+        ({"foxglove.port": 70000}, None, "foxglove.port (=70000) must be in [0, 65535]"),
+        ({"foxglove.prot": 8765}, None, "unknown key 'foxglove.prot'"),
+        ({"foxglove.host": "ws://localhost"}, None, "foxglove.host (='ws://localhost') must be a host name"),
     ],
 )
 def test_config_errors_name_the_key_and_exit_nonzero(
