@@ -15,6 +15,13 @@ Under load (issue 19): ``--background-load 3200`` (J1939-like traffic of other c
 frames/s about a full 500 kbit/s bus of 8-byte frames) at 200 Hz, paced in real time for ``--load-duration`` s
 (default 120), recording on: CPU share per thread, the notifier queue's high-water mark against its limit, frames
 dropped, and whether ``/imu/raw`` holds every sample the simulator sent. ``--only-load`` runs just that.
+
+Live stream (issue 17): the same paced 200 Hz run, recording on, for ``--live-duration`` s (default 40) without
+``--foxglove``, with it and no viewer, with one viewer subscribed to ``/heading``, ``/mag/calibrated``,
+``/ekf/state`` and ``/tf``, and with one subscribed to every topic (``/can/rx`` included). The viewer is
+``tests/ws_viewer.py`` in a process of its own (its CPU is not counted); the CPU share is that of every thread of
+the run's process (the Foxglove SDK's native threads included, read from /proc) over the steady part, less the
+simulator's emitter. ``--only-live`` runs just that.
 """
 
 from __future__ import annotations
@@ -25,6 +32,9 @@ import io
 import json
 import os
 import resource
+import socket
+import subprocess
+import sys
 import tempfile
 import threading
 import time
@@ -55,9 +65,14 @@ def main() -> None:
     parser.add_argument("--load-duration", type=float, default=120.0, help="length of the paced run under load, s")
     parser.add_argument("--background-load", type=float, default=3200.0, help="other traffic, frames/s")
     parser.add_argument("--only-load", action="store_true", help="only the run under background load")
+    parser.add_argument("--live-duration", type=float, default=40.0, help="length of the paced --foxglove runs, s")
+    parser.add_argument("--only-live", action="store_true", help="only the runs with and without --foxglove")
     opts = parser.parse_args()
     if opts.only_load:
         _under_load(opts.background_load, opts.load_duration)
+        return
+    if opts.only_live:
+        _live_stream(opts.live_duration)
         return
     with tempfile.TemporaryDirectory() as tmp:
         logs = str(Path(tmp) / "logs")
@@ -105,6 +120,7 @@ def main() -> None:
             f"    => a live run (all threads but the simulator's emitter, which stands in for the CAN controller): "
             f"{100 * live:.2f} % of one core"
         )
+    _live_stream(opts.live_duration)
 
 
 def _under_load(frames_per_s: float, duration_s: float) -> None:
@@ -137,6 +153,109 @@ def _under_load(frames_per_s: float, duration_s: float) -> None:
     )
     print(f"  CPU per thread: {parts}")
     print(f"    => a live run (all threads but the simulator's emitter): {100 * live:.2f} % of one core")
+
+
+LIVE_TOPICS = ("/heading", "/mag/calibrated", "/ekf/state", "/tf")
+"""What a viewer watching the heading subscribes to (the issue's case; the target: ≤ 1 % of a core added)."""
+VIEWER = Path(__file__).resolve().parents[1] / "tests" / "ws_viewer.py"
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def _live_stream(duration_s: float) -> None:
+    """CPU share of the paced 200 Hz run without and with --foxglove (no viewer, 4 topics, every topic)."""
+    load = os.getloadavg()[0]
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        base = ["run", "--simulate", "--quiet", "--seed", "1", "--duration", str(duration_s), "--realtime",
+                "--log-dir", tmp, "--json"]  # fmt: skip
+        for label, live, topics in (
+            ("recording, no --foxglove", False, None),
+            ("--foxglove, no viewer", True, None),
+            (f"--foxglove, 1 viewer: {', '.join(LIVE_TOPICS)}", True, LIVE_TOPICS),
+            ("--foxglove, 1 viewer: every topic (/can/rx included)", True, ()),
+        ):
+            port = _free_port()
+            args = [*base, *(["--foxglove", "--foxglove-port", str(port)] if live else [])]
+            viewer = None
+            if topics is not None:
+                cmd = [sys.executable, str(VIEWER), f"ws://127.0.0.1:{port}", *topics]
+                viewer = subprocess.Popen(cmd, stdout=subprocess.PIPE, text=True)
+            out = io.StringIO()
+            with contextlib.redirect_stdout(out):
+                shares = _task_shares(args)
+            summary = json.loads(out.getvalue())
+            got = json.loads(viewer.communicate(timeout=120)[0] or "{}") if viewer is not None else {}
+            share = sum(v for k, v in shares.items() if not k.startswith("headingkit-emitter"))
+            rows.append((label, share, summary, got, shares))
+    print(f"\nlive stream: paced 200 Hz run, recording on, {duration_s:g} s each  [load {load:.2f} at the start]")
+    base_share = rows[0][1]
+    for label, share, summary, got, shares in rows:
+        fox = summary.get("foxglove") or {}
+        extra = f" (+{100 * (share - base_share):.2f} % of a core)" if fox else ""
+        print(f"  {label}: {100 * share:.2f} % of one core{extra}")
+        if fox:
+            heading = got.get("/heading", 0)
+            print(f"    sent {fox['messages_sent']:,} messages, dropped {fox['messages_dropped']}, the viewer got "
+                  f"{sum(got.values()):,} ({heading:,} on /heading of {summary['samples']:,} samples); block "
+                  f"latency max {summary['block_latency']['max_ms']:.1f} ms")  # fmt: skip
+            sdk = sum(v for k, v in shares.items() if k.startswith("tokio") or k.startswith("headingkit-foxglove"))
+            print(f"    of which the sender thread and the SDK's threads: {100 * sdk:.2f} %")
+
+
+def _task_shares(args: list[str], *, skip_s: float = 3.0, period_s: float = 0.5) -> dict[str, float]:
+    """Run ``args`` in this process; each thread's CPU share over the steady part, every native thread included
+    (``/proc/self/task``: named by Python when it is a Python thread, else by the kernel's ``comm``)."""
+    first: dict[int, tuple[str, float, float]] = {}
+    last: dict[int, tuple[float, float]] = {}
+    done = threading.Event()
+    me = threading.get_native_id()
+
+    def sample() -> None:
+        t_start = time.perf_counter()
+        while not done.wait(period_s):
+            now = time.perf_counter()
+            if now - t_start < skip_s:
+                continue
+            names = {th.native_id: th.name for th in threading.enumerate() if th.native_id is not None}
+            for entry in os.listdir("/proc/self/task"):
+                tid = int(entry)
+                if tid == me:
+                    continue
+                cpu = _thread_cpu_s(tid)
+                if cpu is None:
+                    continue
+                name = names.get(tid) or _comm(tid)
+                first.setdefault(tid, (name, cpu, now))
+                last[tid] = (cpu, now)
+
+    sampler = threading.Thread(target=sample, name="bench-sampler", daemon=True)
+    sampler.start()
+    me = sampler.native_id or me
+    try:
+        _measure(args)
+    finally:
+        done.set()
+        sampler.join()
+    shares: dict[str, float] = {}
+    for tid, (name, cpu0, t0) in first.items():
+        cpu1, t1 = last[tid]
+        if t1 > t0:
+            key = name.split(" for bus")[0]
+            shares[key] = shares.get(key, 0.0) + (cpu1 - cpu0) / (t1 - t0)
+    return shares
+
+
+def _comm(tid: int) -> str:
+    try:
+        with open(f"/proc/self/task/{tid}/comm") as fh:
+            return fh.read().strip()
+    except OSError:
+        return f"thread {tid}"
 
 
 def _thread_cpu_s(native_id: int) -> float | None:

@@ -150,3 +150,24 @@ class Viewer:
             self.wanted is not None and self.wanted <= set(self._by_subscription.values())
         ):
             self.subscribed.set()
+
+
+def main(argv: list[str] | None = None) -> None:
+    """``python tests/ws_viewer.py URL [TOPIC ...]``: watch ``URL`` (every topic when none is named) until the server
+    closes the connection, then print the messages received per topic as JSON (benchmarks/bench_run.py uses it as
+    the viewer of its ``--foxglove`` runs, in a process of its own). Retries the connection for 60 s."""
+    import sys
+
+    args = sys.argv[1:] if argv is None else argv
+    deadline = time.monotonic() + 60.0
+    while True:
+        viewer = Viewer(args[0], args[1:] or None)
+        viewer.run()
+        if viewer.received.subprotocol is not None or time.monotonic() > deadline:
+            break
+        time.sleep(0.2)
+    print(json.dumps({topic: len(msgs) for topic, msgs in viewer.received.messages.items()}))
+
+
+if __name__ == "__main__":
+    main()
