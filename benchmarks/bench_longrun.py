@@ -49,13 +49,13 @@ def main() -> None:
     rss: list[float] = []
 
     @contextlib.contextmanager
-    def timing(pipeline: Any, source: Any, recorder: Any) -> Iterator[None]:
+    def timing(pipeline: Any, source: Any, recorder: Any, total: float | None) -> Iterator[None]:
         """Time each block's pipeline and recording (``process_samples``), sample the RSS every 50 blocks."""
         process = pipeline.process_samples
 
-        def timed(samples: Any) -> Any:
+        def timed(*args: Any) -> Any:
             t = time.perf_counter()
-            out = process(samples)
+            out = process(*args)
             block_s.append(time.perf_counter() - t)
             if len(block_s) % 50 == 0:
                 rss.append(_rss_mb())

@@ -39,7 +39,7 @@ from headingkit.recording.settings import FoxgloveSettings
 from headingkit.recording.sink import RecordSink
 from headingkit.recording.topics import session_topics
 from headingkit.simulation import SimulatedDrive
-from headingkit.sources import LiveBus, Mode, Simulation, open_mode, with_can_overrides
+from headingkit.sources import LiveBus, Mode, Simulation, TruthWindow, open_mode, with_can_overrides
 from headingkit.vehicle import vehicle_calibration
 
 MAX_BLOCK_S = 1.0
@@ -98,54 +98,41 @@ class SessionSummary:
 
 class TruthWriter:
     """Writes ``/truth/pose`` and ``/truth/sensor`` (and ``/truth/gnss`` at the receiver's fixes) for the samples of a
-    simulated drive as they are processed."""
+    simulated drive as they are processed: a whole drive, or the :class:`~headingkit.sources.TruthWindow` of a drive
+    made piece by piece."""
 
-    def __init__(self, drive: SimulatedDrive, t0: float) -> None:
-        self.drive = drive
+    POSE = ("quat_nb", "heading_deg", "true_heading_deg", "roll_deg", "pitch_deg", "speed_mps")
+    SENSOR = ("gyro_bias", "hard_iron", "mag_disturbed", "t")
+
+    def __init__(self, drive: SimulatedDrive | TruthWindow, t0: float) -> None:
+        self.window = drive if isinstance(drive, TruthWindow) else TruthWindow.holding(drive)
         self.t0 = t0
 
     def write(self, recorder: RecordSink, t: np.ndarray) -> None:
         """Record the truth at the sample times ``t`` (s, vehicle time plus the drive's start ``t0``)."""
-        d = self.drive
-        k = np.clip(np.rint((t - self.t0) * d.rate_hz).astype(np.int64), 0, len(d.t) - 1)
+        k = np.rint((t - self.t0) * self.window.rate_hz).astype(np.int64)
+        d = self.window.gather(k, self.POSE + self.SENSOR)
         t_ns = np.rint(t * 1e9).astype(np.int64)
-        recorder.write_block(
-            "/truth/pose",
-            t_ns,
-            {
-                "quat": d.quat_nb[k],
-                "heading_deg": d.heading_deg[k],
-                "true_heading_deg": d.true_heading_deg[k],
-                "roll_deg": d.roll_deg[k],
-                "pitch_deg": d.pitch_deg[k],
-                "speed_mps": d.speed_mps[k],
-            },
-        )
-        recorder.write_block(
-            "/truth/sensor",
-            t_ns,
-            {"gyro_bias": d.gyro_bias[k], "hard_iron": d.hard_iron[k], "mag_disturbed": d.mag_disturbed[k]},
-        )
-        self._write_gnss(recorder, float(d.t[k[0]]), float(d.t[k[-1]]))
+        pose = {"quat": d["quat_nb"]} | {name: d[name] for name in self.POSE[1:]}
+        recorder.write_block("/truth/pose", t_ns, pose)
+        recorder.write_block("/truth/sensor", t_ns, {name: d[name] for name in self.SENSOR[:-1]})
+        self._write_gnss(recorder, float(d["t"][0]), float(d["t"][-1]))
 
     def _write_gnss(self, recorder: RecordSink, t_first: float, t_last: float) -> None:
         """``/truth/gnss`` of the receiver's fixes from ``t_first`` to ``t_last`` (vehicle time, s; fixes fall on
         sample times)."""
-        g = self.drive.gnss
-        if g is None or not len(g):
-            return
-        i, j = np.searchsorted(g.t, [t_first - 1e-9, t_last + 1e-9])
-        if j > i:
-            recorder.write_block(
-                "/truth/gnss",
-                np.rint((self.t0 + g.t[i:j]) * 1e9).astype(np.int64),
-                {
-                    "latitude_deg": g.true_latitude_deg[i:j],
-                    "longitude_deg": g.true_longitude_deg[i:j],
-                    "course_deg": g.true_course_deg[i:j],
-                    "speed_mps": g.true_speed_mps[i:j],
-                },
-            )
+        for g in self.window.fixes(t_first - 1e-9, t_last + 1e-9):
+            if len(g):
+                recorder.write_block(
+                    "/truth/gnss",
+                    np.rint((self.t0 + g.t) * 1e9).astype(np.int64),
+                    {
+                        "latitude_deg": g.true_latitude_deg,
+                        "longitude_deg": g.true_longitude_deg,
+                        "course_deg": g.true_course_deg,
+                        "speed_mps": g.true_speed_mps,
+                    },
+                )
 
 
 def run_session(
@@ -470,15 +457,16 @@ def _run_opened(
     display: Display | None,
 ) -> SessionOutcome:
     """The part of :func:`run_plan` after the checks and the live stream: source, recorder, CAN log, session."""
-    opened = open_mode(plan.mode, config, realtime=plan.realtime, keep_frames=keep_frames)
+    keep_truth = plan.record or live is not None  # a simulation's truth is recorded or streamed
+    opened = open_mode(plan.mode, config, realtime=plan.realtime, keep_frames=keep_frames, keep_truth=keep_truth)
     with opened.source as source, _can_log(plan.can_log) as can_logger:
         recorder = open_recorder(config, plan.log_dir, truth=opened.drive is not None) if plan.record else None
         sink = fan_out(recorder, live)
         try:
             pipeline = Pipeline(config, calibration, recorder=sink, recalibration=plan.recalibrate, persist=persist)
             truth = None
-            if opened.drive is not None and sink is not None:
-                truth = TruthWriter(opened.drive, opened.t0)
+            if opened.truth is not None and sink is not None:
+                truth = TruthWriter(opened.truth, opened.t0)
             publisher = None
             if config.can_output.enabled and source.bus is not None:
                 publisher = HeadingPublisher(source.bus, config.can_output)

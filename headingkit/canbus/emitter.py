@@ -23,7 +23,7 @@ from __future__ import annotations
 import math
 import threading
 import time
-from collections.abc import Iterator
+from collections.abc import Iterable, Iterator
 from typing import Any, Protocol
 
 import can
@@ -83,6 +83,16 @@ class SensorSeries(Protocol):
     def __len__(self) -> int: ...
 
 
+SensorChunks = Iterable[SensorSeries]
+"""A series sent in consecutive pieces (e.g. a long simulated drive, made piece by piece): vehicle times continue
+from piece to piece, each piece's ``gnss`` holds the fixes on its samples."""
+
+
+def series_pieces(drive: SensorSeries | SensorChunks) -> Iterable[SensorSeries]:
+    """``drive`` as consecutive pieces: a single series is one piece."""
+    return drive if isinstance(drive, Iterable) else (drive,)
+
+
 class _DbcEncoder:
     """Vectorised raw values + cantools encoding for one sensor (or speed) message."""
 
@@ -128,7 +138,7 @@ class _DbcEncoder:
 
 
 def drive_frames(
-    drive: SensorSeries,
+    drive: SensorSeries | SensorChunks,
     settings: CanSettings,
     *,
     t0: float = 0.0,
@@ -142,7 +152,8 @@ def drive_frames(
     """Frames of the whole drive in time order (lazy), per ``settings.profile`` and its DBC/mappings.
 
     Args:
-        drive: the samples (sensor axes, canonical units; ``speed_mps`` for the speed frames), e.g. a simulation.
+        drive: the samples (sensor axes, canonical units; ``speed_mps`` for the speed frames), e.g. a simulation,
+            or consecutive pieces of them (:data:`SensorChunks`: read one at a time, as the frames are taken).
         settings: profile, DBC and mappings; speed frames only when ``settings.speed`` is set.
         t0: timestamp of vehicle time 0, s.
         accel_divider, mag_divider, speed_divider: send that input every n-th sample (≥ 1; ``speed_divider=0``
@@ -163,23 +174,20 @@ def drive_frames(
     if settings.profile == "j1939" and mag_msg.is_extended_frame:
         mag_id = j1939.make_id(j1939.pgn_from_id(mag_msg.frame_id), source_address, (mag_msg.frame_id >> 26) & 0x7)
     mag_enc = _DbcEncoder(db, mag_map, frame_id=mag_id)
-    receiver = _GnssEncoder(drive, settings, db, t0) if drive.gnss is not None else None
+    receiver: _GnssEncoder | None = None
     if settings.profile == "dbc":
-        yield from _dbc_frames(
-            drive,
-            t0,
-            accel_divider,
-            mag_divider,
-            mag_enc,
-            _DbcEncoder(db, settings.gyro),
-            _DbcEncoder(db, settings.accel),
-            speed,
-            receiver,
-        )
-    else:
-        yield from _j1939_frames(
-            drive, settings, t0, accel_divider, mag_divider, mag_enc, source_address, speed, receiver
-        )
+        gyro_enc, acc_enc = _DbcEncoder(db, settings.gyro), _DbcEncoder(db, settings.accel)
+    offset = 0  # index of the piece's first sample in the drive
+    for piece in series_pieces(drive):
+        if piece.gnss is not None and receiver is None:
+            receiver = _GnssEncoder(settings, db, t0)
+        if settings.profile == "dbc":
+            yield from _dbc_frames(piece, offset, t0, accel_divider, mag_divider, mag_enc, gyro_enc, acc_enc, speed,
+                                   receiver)  # fmt: skip
+        else:
+            yield from _j1939_frames(piece, offset, settings, t0, accel_divider, mag_divider, mag_enc, source_address,
+                                     speed, receiver)  # fmt: skip
+        offset += len(piece)
 
 
 class _SpeedEncoder:
@@ -212,27 +220,26 @@ class _GnssEncoder:
     SOURCE_ADDRESS = 0x1C
     """Source address of the simulated receiver (28)."""
 
-    def __init__(self, drive: SensorSeries, settings: CanSettings, db: Any, t0: float) -> None:
-        fixes = drive.gnss
-        if fixes is None:  # pragma: no cover - only built for drives with a receiver
-            raise ConfigError("the drive has no GNSS receiver")
+    def __init__(self, settings: CanSettings, db: Any, t0: float) -> None:
         default = "j1939" if settings.profile == "j1939" else "nmea2000"
         self.mapping = settings.gnss or GnssMapping(protocol=default)
-        self.fixes = fixes
-        self.index = np.clip(np.rint(fixes.t * drive.rate_hz).astype(np.int64), 0, max(len(drive) - 1, 0))
         self.t0 = t0
         self.db = db
         self._sid = 0
 
-    def frames(self, start: int, stop: int) -> dict[int, list[can.Message]]:
-        """``{sample index: [position frame, course frame]}`` for the fixes on samples ``start:stop``."""
+    def frames(self, piece: SensorSeries, offset: int, start: int, stop: int) -> dict[int, list[can.Message]]:
+        """``{sample index: [position frame, course frame]}`` for the fixes of ``piece`` (whose first sample is
+        sample ``offset`` of the drive) on samples ``start:stop`` of the drive."""
         out: dict[int, list[can.Message]] = {}
-        f = self.fixes
-        lo, hi = np.searchsorted(self.index, [start, stop])
+        f = piece.gnss
+        if f is None:
+            return out
+        index = np.clip(np.rint(f.t * piece.rate_hz).astype(np.int64), offset, max(offset + len(piece) - 1, 0))
+        lo, hi = np.searchsorted(index, [start, stop])
         for j in range(int(lo), int(hi)):
             t = self.t0 + float(f.t[j])
             course = math.radians(float(f.course_deg[j]))
-            out[int(self.index[j])] = self._encode(t, float(f.latitude_deg[j]), float(f.longitude_deg[j]), course,
+            out[int(index[j])] = self._encode(t, float(f.latitude_deg[j]), float(f.longitude_deg[j]), course,
                                                    float(f.speed_mps[j]))  # fmt: skip
         return out
 
@@ -276,6 +283,7 @@ def _speed_encoder(db: Any, settings: CanSettings, divider: int, source_address:
 
 def _dbc_frames(
     drive: SensorSeries,
+    offset: int,
     t0: float,
     accel_divider: int,
     mag_divider: int,
@@ -287,13 +295,13 @@ def _dbc_frames(
 ) -> Iterator[can.Message]:
     for start in range(0, len(drive), CHUNK):
         stop = min(start + CHUNK, len(drive))
-        gnss_frames = receiver.frames(start, stop) if receiver is not None else {}
+        gnss_frames = receiver.frames(drive, offset, offset + start, offset + stop) if receiver is not None else {}
         times = (t0 + drive.t[start:stop]).tolist()
         mag_raw = mag_enc.raw(drive.mag[start:stop])
         gyr_raw = gyro_enc.raw(drive.gyr[start:stop])
         acc_raw = acc_enc.raw(drive.acc[start:stop])
         speed_raw = None if speed is None else speed.raw(drive.speed_mps[start:stop])
-        for i, k in enumerate(range(start, stop)):
+        for i, k in enumerate(range(offset + start, offset + stop)):
             t = times[i]
             if gnss_frames and k in gnss_frames:
                 yield from gnss_frames[k]
@@ -308,6 +316,7 @@ def _dbc_frames(
 
 def _j1939_frames(
     drive: SensorSeries,
+    offset: int,
     settings: CanSettings,
     t0: float,
     accel_divider: int,
@@ -329,8 +338,8 @@ def _j1939_frames(
         gyr_j = np.degrees(drive.gyr[start:stop] * flu / gyro_scale)  # (roll, pitch, yaw) rate in FLU, deg/s
         acc_j = drive.acc[start:stop] * flu / acc_scale  # (longitudinal, lateral, vertical), m/s²
         speed_raw = None if speed is None else speed.raw(drive.speed_mps[start:stop])
-        gnss_frames = receiver.frames(start, stop) if receiver is not None else {}
-        for i, k in enumerate(range(start, stop)):
+        gnss_frames = receiver.frames(drive, offset, offset + start, offset + stop) if receiver is not None else {}
+        for i, k in enumerate(range(offset + start, offset + stop)):
             t = times[i]
             if gnss_frames and k in gnss_frames:
                 yield from gnss_frames[k]

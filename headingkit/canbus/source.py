@@ -33,7 +33,7 @@ import can
 from headingkit.canbus.assembler import GnssAssembler, ImuSample, SampleAssembler
 from headingkit.canbus.clock import ClockBridge
 from headingkit.canbus.decoder import GNSS_SENSORS, FrameDecoder, load_dbc
-from headingkit.canbus.emitter import BusEmitter, SensorSeries, drive_frames, open_virtual_sender
+from headingkit.canbus.emitter import BusEmitter, SensorChunks, SensorSeries, drive_frames, open_virtual_sender
 from headingkit.canbus.logfiles import read_log
 from headingkit.canbus.settings import CanSettings
 from headingkit.errors import SourceError
@@ -502,7 +502,7 @@ _SIM_COUNTER = itertools.count()
 
 
 def open_simulation(
-    drive: SensorSeries,
+    drive: SensorSeries | SensorChunks,
     settings: CanSettings | None = None,
     *,
     realtime: bool = False,
@@ -521,7 +521,8 @@ def open_simulation(
     full path.
 
     Args:
-        drive: the samples to send (a :class:`~headingkit.canbus.emitter.SensorSeries`, e.g. a simulated drive).
+        drive: the samples to send (a :class:`~headingkit.canbus.emitter.SensorSeries`, e.g. a simulated drive), or
+            consecutive pieces of them (:data:`~headingkit.canbus.emitter.SensorChunks`, made as they are sent).
         settings: decoding settings (profile, DBC); interface/channel are replaced by a private virtual channel.
             Default: the shipped DBC profile.
         realtime: pace frames at wall-clock speed (otherwise as fast as the consumer reads — lossless).

@@ -59,15 +59,31 @@ def rotate_inverse(r_nb: FloatArray, v_n: FloatArray) -> FloatArray:
     return np.einsum("nji,nj->ni", r_nb, v_n)
 
 
+def transform_rows(matrix: FloatArray, v: FloatArray) -> FloatArray:
+    """``v @ matrixᵀ`` for (N,3) rows and one 3×3 matrix, each row computed on its own (no BLAS call, whose
+    rounding may depend on N): a drive made range by range gets the same bits as one made at once."""
+    return np.einsum("ij,nj->ni", matrix, v)
+
+
 def rotate(r_nb: FloatArray, v_b: FloatArray) -> FloatArray:
     """``R_nb v_b`` for stacks (N,3,3) × (N,3): body → NED."""
     return np.einsum("nij,nj->ni", r_nb, v_b)
 
 
 def inertial_truth(
-    roll: FloatArray, pitch: FloatArray, yaw: FloatArray, velocity_ned: FloatArray, rate_hz: float
+    roll: FloatArray,
+    pitch: FloatArray,
+    yaw: FloatArray,
+    velocity_ned: FloatArray,
+    rate_hz: float,
+    *,
+    differentiate: bool | None = None,
 ) -> tuple[InertialTruth, FloatArray]:
     """Attitude, body rate and specific force from Euler angles (rad) and NED velocity (m/s) at ``rate_hz``.
+
+    ``differentiate``: take the kinematic acceleration as central differences of the velocity (one-sided at the
+    ends); default: when there are more than two samples (otherwise it is zero). A drive evaluated in ranges passes
+    each range with one sample more on either side and says whether the whole drive has more than two.
 
     Returns the truth and the (N,3,3) rotation matrices ``R_nb`` (reused by the magnetometer model).
     """
@@ -80,6 +96,8 @@ def inertial_truth(
         omega[1:] = quat_log_rotvec(dq) * rate_hz
         omega[0] = omega[1]
     r_nb = unit_quat_to_matrix(q)
-    acc_n = np.gradient(velocity_ned, 1.0 / rate_hz, axis=0) if n > 2 else np.zeros((n, 3))
+    if differentiate is None:
+        differentiate = n > 2
+    acc_n = np.gradient(velocity_ned, 1.0 / rate_hz, axis=0) if differentiate and n > 1 else np.zeros((n, 3))
     f_b = rotate_inverse(r_nb, acc_n - GRAVITY_NED)
     return InertialTruth(quat_nb=q, omega_body=omega, specific_force_body=f_b, accel_ned=acc_n), r_nb

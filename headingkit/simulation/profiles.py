@@ -12,6 +12,7 @@ Units: s, m, m/s, rad. Sample times are ``t_k = k / rate_hz``.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Protocol
 
 import numpy as np
 
@@ -44,24 +45,52 @@ class StepPlan:
         self.amplitude.append(float(amplitude))
 
     def evaluate(self, n: int, rate_hz: float, initial: float = 0.0) -> tuple[FloatArray, FloatArray]:
-        """Value and rate (per second) at the ``n`` sample times; O(n + Σ window lengths)."""
-        value = np.zeros(n)
-        rate = np.zeros(n)
-        after = np.zeros(n + 1)  # amplitudes that are fully reached after a step's window (cumsum'd)
-        for t0, dur, amp in zip(self.start_s, self.duration_s, self.amplitude, strict=True):
-            i0 = max(int(np.ceil(t0 * rate_hz)), 0)
-            i1 = int(np.floor((t0 + dur) * rate_hz))  # last index inside the window
-            if i0 >= n:
-                continue
-            hi = min(i1, n - 1)
-            if hi >= i0:
-                x = (np.arange(i0, hi + 1) / rate_hz - t0) / dur
-                s, ds = smootherstep(x)
-                value[i0 : hi + 1] += amp * s
-                rate[i0 : hi + 1] += amp / dur * ds
-            if i1 + 1 <= n:
-                after[max(i1 + 1, 0)] += amp
-        return initial + value + np.cumsum(after[:n]), rate
+        """Value and rate (per second) at the ``n`` sample times ``k / rate_hz``, k = 0 … n−1."""
+        return self.sampled(rate_hz, initial).at(np.arange(n))
+
+    def sampled(self, rate_hz: float, initial: float = 0.0) -> SampledSteps:
+        """The plan at sample rate ``rate_hz``, evaluable on any range of samples (see :class:`SampledSteps`)."""
+        return SampledSteps(self, rate_hz, initial)
+
+
+class SampledSteps:
+    """A :class:`StepPlan` sampled at ``rate_hz``: its value and rate at any sample indices, one range at a time.
+
+    Each step is ``amplitude · S(x)`` inside its window (the samples ``i0 … i1`` with ``x`` in [0, 1]) and its full
+    amplitude after it. The full amplitudes reached before a sample are a running sum over the steps' end indices
+    (in index order, ties in plan order), computed once; so a value depends on the sample alone, never on the range
+    it is evaluated in: a drive evaluated chunk by chunk equals the drive evaluated at once, bit for bit.
+    """
+
+    def __init__(self, plan: StepPlan, rate_hz: float, initial: float = 0.0) -> None:
+        self.rate_hz = float(rate_hz)
+        self.initial = float(initial)
+        self.t0 = np.array(plan.start_s)
+        self.duration = np.array(plan.duration_s)
+        self.amplitude = np.array(plan.amplitude)
+        self.first = np.maximum(np.ceil(self.t0 * rate_hz), 0).astype(np.int64)  # first index inside a window
+        self.last = np.floor((self.t0 + self.duration) * rate_hz).astype(np.int64)  # last index inside it
+        reached: dict[int, float] = {}
+        for index, amp in zip(np.maximum(self.last + 1, 0).tolist(), plan.amplitude, strict=True):
+            reached[index] = reached.get(index, 0.0) + amp
+        self.reached_at = np.array(sorted(reached), dtype=np.int64)
+        self.reached = np.cumsum([reached[i] for i in self.reached_at.tolist()])
+
+    def at(self, k: np.ndarray) -> tuple[FloatArray, FloatArray]:
+        """Value and rate (per second) at the sorted sample indices ``k``."""
+        value = np.zeros(k.shape[0])
+        rate = np.zeros(k.shape[0])
+        lo = np.searchsorted(k, self.first, side="left")
+        hi = np.searchsorted(k, self.last, side="right")
+        for j in np.flatnonzero(hi > lo).tolist():
+            t0, dur, amp = self.t0[j], self.duration[j], self.amplitude[j]
+            x = (k[lo[j] : hi[j]] / self.rate_hz - t0) / dur
+            s, ds = smootherstep(x)
+            value[lo[j] : hi[j]] += amp * s
+            rate[lo[j] : hi[j]] += amp / dur * ds
+        before = np.searchsorted(self.reached_at, k, side="right") - 1
+        reached = np.where(before >= 0, self.reached[np.maximum(before, 0)] if self.reached.size else 0.0, 0.0)
+        return self.initial + value + reached, rate
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
@@ -147,12 +176,13 @@ def _speed_change(plan: StepPlan, t: float, v0: float, v1: float, peak_acc: floa
 
 @dataclass(frozen=True, slots=True, kw_only=True)
 class Attitude:
-    """Attitude and translational motion sampled at the sample times.
+    """Attitude and translational motion sampled at a range of sample times.
 
     Attributes:
         roll, pitch, yaw: ZYX Euler angles of ``q_nb`` (rad), yaw relative to geographic north, unwrapped.
         velocity_ned: vehicle velocity in NED, m/s, (N, 3).
         speed: ground speed, m/s, (N,).
+        distance: distance travelled since the start of the drive, m, (N,).
     """
 
     roll: FloatArray
@@ -160,6 +190,7 @@ class Attitude:
     yaw: FloatArray
     velocity_ned: FloatArray
     speed: FloatArray
+    distance: FloatArray
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
@@ -178,62 +209,118 @@ class RoadShape:
     bump_damping: float = 0.3
 
 
-def drive_attitude(plan: DrivePlan, n: int, rate_hz: float, rng: np.random.Generator, road: RoadShape) -> Attitude:
-    """Evaluate a :class:`DrivePlan` into Euler angles and NED velocity at ``n`` samples."""
-    speed, acc_long = plan.speed.evaluate(n, rate_hz)
-    speed = np.maximum(speed, 0.0)  # guards round-off only; the plan never asks for negative speed
-    yaw, yaw_rate = plan.yaw.evaluate(n, rate_hz, initial=plan.initial_yaw_rad)
-    dist = np.concatenate([[0.0], np.cumsum(0.5 * (speed[1:] + speed[:-1]) / rate_hz)])
+class Motion(Protocol):
+    """A vehicle's motion over a drive of ``n`` samples, evaluated one range of samples at a time.
 
-    phases = rng.uniform(0.0, 2.0 * np.pi, size=3)
-    grade = np.zeros(n)
-    for amp, lam, ph in zip(road.grade_amp_deg, road.grade_wavelength_m, phases[:2], strict=True):
-        grade += np.radians(amp) * np.sin(2.0 * np.pi * dist / lam + ph)
-    bank = np.radians(road.bank_amp_deg) * np.sin(2.0 * np.pi * dist / road.bank_wavelength_m + phases[2])
+    ``attitude(start, stop, distance)`` gives samples ``start … stop−1``; ``distance`` is the distance travelled at
+    sample ``start`` (m; 0 at the start of the drive), the one quantity carried from range to range. A sample's
+    values do not depend on the range it is evaluated in.
+    """
 
-    pitch = grade + np.radians(road.pitch_per_acc_deg) * acc_long
-    roll = bank - np.radians(road.roll_per_acc_deg) * speed * yaw_rate
-
-    # Bumps: z(τ) = −A e^{−ζωτ}(1 − cos ωτ) (NED, up is negative), pitch jolt B e^{−ζωτ} sin ωτ.
-    omega = 2.0 * np.pi * road.bump_freq_hz
-    decay = road.bump_damping * omega
-    window = int(np.log(1e4) / decay * rate_hz)
-    z_bump = np.zeros(n)
-    tau = np.arange(window) / rate_hz
-    env = np.exp(-decay * tau)
-    for tb in plan.bumps_s:
-        i0 = int(np.ceil(tb * rate_hz))
-        if i0 >= n or speed[i0] < 1.0:
-            continue
-        m = min(window, n - i0)
-        tt = tau[:m] + (i0 / rate_hz - tb)
-        e = env[:m]
-        z_bump[i0 : i0 + m] += -rng.uniform(*road.bump_height_m) * e * (1.0 - np.cos(omega * tt))
-        pitch[i0 : i0 + m] += np.radians(rng.uniform(*road.bump_pitch_deg)) * e * np.sin(omega * tt)
-        roll[i0 : i0 + m] += np.radians(rng.uniform(-0.5, 0.5) * road.bump_pitch_deg[1]) * e * np.sin(omega * tt)
-
-    cg = np.cos(grade)
-    vel = np.stack([speed * cg * np.cos(yaw), speed * cg * np.sin(yaw), -speed * np.sin(grade)], axis=-1)
-    vel[:, 2] += np.gradient(z_bump, 1.0 / rate_hz)
-    return Attitude(roll=roll, pitch=pitch, yaw=yaw, velocity_ned=vel, speed=speed)
+    def attitude(self, start: int, stop: int, distance: float) -> Attitude: ...
 
 
-def tumble_attitude(n: int, rate_hz: float, rng: np.random.Generator) -> Attitude:
+class DriveMotion:
+    """A :class:`DrivePlan` on a road (:class:`RoadShape`): Euler angles and NED velocity of ``n`` samples.
+
+    The road's random phases and every bump's height and jolts are drawn from ``rng`` when it is made (in bump
+    order, for the bumps the vehicle drives over at ≥ 1 m/s), so any range of samples can be evaluated afterwards.
+    """
+
+    def __init__(self, plan: DrivePlan, n: int, rate_hz: float, rng: np.random.Generator, road: RoadShape) -> None:
+        self.rate_hz = float(rate_hz)
+        self.road = road
+        self.speed = plan.speed.sampled(rate_hz)
+        self.yaw = plan.yaw.sampled(rate_hz, initial=plan.initial_yaw_rad)
+        self.phases = rng.uniform(0.0, 2.0 * np.pi, size=3)
+        self.omega = 2.0 * np.pi * road.bump_freq_hz
+        self.decay = road.bump_damping * self.omega
+        window = int(np.log(1e4) / self.decay * rate_hz)
+        self.tau = np.arange(window) / rate_hz
+        self.envelope = np.exp(-self.decay * self.tau)
+        first = np.ceil(np.asarray(plan.bumps_s) * rate_hz).astype(np.int64)
+        inside = first < n
+        speed_at = np.zeros(first.shape[0])
+        speed_at[inside] = np.maximum(self.speed.at(first[inside])[0], 0.0)
+        keep = np.flatnonzero(inside & (speed_at >= 1.0))
+        self.bump_t = np.asarray(plan.bumps_s)[keep]
+        self.bump_first = first[keep]
+        self.bump_stop = np.minimum(self.bump_first + window, n)
+        jolts = [
+            (-rng.uniform(*road.bump_height_m), np.radians(rng.uniform(*road.bump_pitch_deg)),
+             np.radians(rng.uniform(-0.5, 0.5) * road.bump_pitch_deg[1]))
+            for _ in range(keep.size)
+        ]  # fmt: skip
+        self.jolts = np.array(jolts).reshape(-1, 3)  # (heave amplitude, pitch, roll) per bump
+
+    def attitude(self, start: int, stop: int, distance: float) -> Attitude:
+        """Samples ``start … stop−1`` (see :class:`Motion`)."""
+        road, rate_hz = self.road, self.rate_hz
+        k = np.arange(start, stop)
+        speed, acc_long = self.speed.at(k)
+        speed = np.maximum(speed, 0.0)  # guards round-off only; the plan never asks for negative speed
+        yaw, yaw_rate = self.yaw.at(k)
+        steps = 0.5 * (speed[1:] + speed[:-1]) / rate_hz
+        dist = np.cumsum(np.concatenate([[distance], steps]))
+
+        grade = np.zeros(k.shape[0])
+        for amp, lam, ph in zip(road.grade_amp_deg, road.grade_wavelength_m, self.phases[:2], strict=True):
+            grade += np.radians(amp) * np.sin(2.0 * np.pi * dist / lam + ph)
+        bank = np.radians(road.bank_amp_deg) * np.sin(2.0 * np.pi * dist / road.bank_wavelength_m + self.phases[2])
+
+        pitch = grade + np.radians(road.pitch_per_acc_deg) * acc_long
+        roll = bank - np.radians(road.roll_per_acc_deg) * speed * yaw_rate
+        z_bump = self._bumps(start, stop, pitch, roll)
+        cg = np.cos(grade)
+        vel = np.stack([speed * cg * np.cos(yaw), speed * cg * np.sin(yaw), -speed * np.sin(grade)], axis=-1)
+        if k.shape[0] > 1:
+            vel[:, 2] += np.gradient(z_bump, 1.0 / rate_hz)
+        return Attitude(roll=roll, pitch=pitch, yaw=yaw, velocity_ned=vel, speed=speed, distance=dist)
+
+    def _bumps(self, start: int, stop: int, pitch: FloatArray, roll: FloatArray) -> FloatArray:
+        """Heave of the bumps over samples ``start … stop−1`` (NED z, m); their jolts added to ``pitch``, ``roll``.
+
+        A bump at ``t_b`` (first sample ``i0``): ``z(τ) = −A e^{−ζωτ}(1 − cos ωτ)`` (up is negative) and a pitch
+        jolt ``B e^{−ζωτ} sin ωτ`` (roll likewise), ``τ`` the time since ``t_b``, until the envelope is 1e-4.
+        """
+        z_bump = np.zeros(stop - start)
+        for j in np.flatnonzero((self.bump_first < stop) & (self.bump_stop > start)).tolist():
+            i0 = int(self.bump_first[j])
+            lo, hi = max(i0, start), min(int(self.bump_stop[j]), stop)
+            tt = self.tau[lo - i0 : hi - i0] + (i0 / self.rate_hz - self.bump_t[j])
+            e = self.envelope[lo - i0 : hi - i0]
+            heave, jolt_pitch, jolt_roll = self.jolts[j]
+            z_bump[lo - start : hi - start] += heave * e * (1.0 - np.cos(self.omega * tt))
+            pitch[lo - start : hi - start] += jolt_pitch * e * np.sin(self.omega * tt)
+            roll[lo - start : hi - start] += jolt_roll * e * np.sin(self.omega * tt)
+        return z_bump
+
+
+class TumbleMotion:
     """A sensor turned by hand through every orientation (for sphere calibration), standing at one place.
 
     Roll and yaw run through several full turns, pitch swings up to ±75°, all smooth (sums of sinusoids plus a
     ramp), so the field and gravity directions sweep the whole sphere in the body frame. Rates stay below ~1 rad/s.
+    Its random turns and phases are drawn from ``rng`` when it is made.
     """
-    t = np.arange(n) / rate_hz
-    duration = max(n / rate_hz, 1.0)
-    rest = np.clip(t / 3.0, 0.0, 1.0)  # start at rest, blend the motion in over 3 s
-    blend, _ = smootherstep(rest)
-    turns_roll, turns_yaw = rng.uniform(2.0, 3.0), rng.uniform(1.5, 2.5)
-    ph = rng.uniform(0.0, 2.0 * np.pi, size=4)
-    tn = t / duration
-    roll = blend * (2.0 * np.pi * turns_roll * tn + 0.6 * np.sin(2.0 * np.pi * 3.0 * tn + ph[0]))
-    yaw = rng.uniform(0.0, 2.0 * np.pi) + blend * (
-        2.0 * np.pi * turns_yaw * tn + 0.5 * np.sin(2.0 * np.pi * 2.0 * tn + ph[1])
-    )
-    pitch = blend * np.radians(75.0) * np.sin(2.0 * np.pi * 2.5 * tn + ph[2]) * np.cos(2.0 * np.pi * 0.5 * tn + ph[3])
-    return Attitude(roll=roll, pitch=pitch, yaw=yaw, velocity_ned=np.zeros((n, 3)), speed=np.zeros(n))
+
+    def __init__(self, n: int, rate_hz: float, rng: np.random.Generator) -> None:
+        self.rate_hz = float(rate_hz)
+        self.duration = max(n / rate_hz, 1.0)
+        self.turns_roll, self.turns_yaw = rng.uniform(2.0, 3.0), rng.uniform(1.5, 2.5)
+        self.ph = rng.uniform(0.0, 2.0 * np.pi, size=4)
+        self.yaw0 = rng.uniform(0.0, 2.0 * np.pi)
+
+    def attitude(self, start: int, stop: int, distance: float = 0.0) -> Attitude:
+        """Samples ``start … stop−1`` (see :class:`Motion`; it stands still: ``distance`` stays)."""
+        t = np.arange(start, stop) / self.rate_hz
+        n = t.shape[0]
+        blend, _ = smootherstep(np.clip(t / 3.0, 0.0, 1.0))  # start at rest, blend the motion in over 3 s
+        ph, tn = self.ph, t / self.duration
+        roll = blend * (2.0 * np.pi * self.turns_roll * tn + 0.6 * np.sin(2.0 * np.pi * 3.0 * tn + ph[0]))
+        yaw = self.yaw0 + blend * (2.0 * np.pi * self.turns_yaw * tn + 0.5 * np.sin(2.0 * np.pi * 2.0 * tn + ph[1]))
+        pitch = (
+            blend * np.radians(75.0) * np.sin(2.0 * np.pi * 2.5 * tn + ph[2]) * np.cos(2.0 * np.pi * 0.5 * tn + ph[3])
+        )
+        return Attitude(roll=roll, pitch=pitch, yaw=yaw, velocity_ned=np.zeros((n, 3)), speed=np.zeros(n),
+                        distance=np.full(n, float(distance)))  # fmt: skip

@@ -33,23 +33,17 @@ from typing import Any
 
 import numpy as np
 
-from headingkit.conventions import FloatArray, quat_normalize, rotation_z, wrap_360, wrap_pi
+from headingkit.conventions import FloatArray, rotation_z
 from headingkit.errors import ConfigError
 from headingkit.fusion.wmm import EarthField, earth_field
 from headingkit.simulation.catalog import DEFAULT_DECIMAL_YEAR, DEFAULT_DURATION_S, DEFAULT_LOCATION, SCENARIOS
 from headingkit.simulation.drive import SimulatedDrive
-from headingkit.simulation.events import MagEvent, apply_events
+from headingkit.simulation.events import MagEvent
 from headingkit.simulation.faults import scenario_faults
-from headingkit.simulation.gnss import simulate_gnss
-from headingkit.simulation.kinematics import inertial_truth, rotate_inverse
-from headingkit.simulation.profiles import Attitude, RoadShape, drive_attitude, plan_drive, tumble_attitude
-from headingkit.simulation.sensors import (
-    SensorErrors,
-    gyro_bias_history,
-    measure_acc,
-    measure_gyro,
-    measure_mag,
-)
+from headingkit.simulation.generator import DriveSpec, DriveStream
+from headingkit.simulation.gnss import check_gnss_rate
+from headingkit.simulation.profiles import DriveMotion, Motion, RoadShape, TumbleMotion, plan_drive
+from headingkit.simulation.sensors import SensorErrors
 
 MOUNTING_ERROR_DEG = 3.0
 """Yaw of the true IMU mounting relative to the given one in the ``mounting-error`` scenario, deg."""
@@ -101,11 +95,9 @@ def _events_for(scenario: str, duration_s: float, strength_ut: float, rng: np.ra
     return []
 
 
-def _attitude(
-    scenario: str, n: int, rate_hz: float, duration_s: float, streams: list[Any], dynamics: float
-) -> Attitude:
+def _motion(scenario: str, n: int, rate_hz: float, duration_s: float, streams: list[Any], dynamics: float) -> Motion:
     if scenario == "tumble":
-        return tumble_attitude(n, rate_hz, np.random.default_rng(streams[0]))
+        return TumbleMotion(n, rate_hz, np.random.default_rng(streams[0]))
     rng = np.random.default_rng(streams[0])
     if scenario == "mounting-error":
         plan = plan_drive(duration_s, rng, loops=True, dynamics=dynamics, loop_speed_mps=(5.0, 9.0),
@@ -115,7 +107,7 @@ def _attitude(
                           max_lateral_acc=11.5)  # fmt: skip
     else:
         plan = plan_drive(duration_s, rng, loops=scenario == "ground-calibration", dynamics=dynamics)
-    return drive_attitude(plan, n, rate_hz, np.random.default_rng(streams[1]), RoadShape())
+    return DriveMotion(plan, n, rate_hz, np.random.default_rng(streams[1]), RoadShape())
 
 
 def simulate(
@@ -133,7 +125,32 @@ def simulate(
     dynamics: float = 1.0,
     gnss_rate_hz: float | None = None,
 ) -> SimulatedDrive:
-    """Simulate a scenario and return samples with full truth.
+    """Simulate a scenario and return samples with full truth: the whole drive of :func:`simulate_stream` (the
+    same arguments), held at once (≈ 300 bytes a sample: 200 MB for an hour at 200 Hz)."""
+    return simulate_stream(
+        scenario, duration_s=duration_s, rate_hz=rate_hz, seed=seed, errors=errors, errors_seed=errors_seed,
+        location=location, decimal_year=decimal_year, mounting=mounting, events=events, dynamics=dynamics,
+        gnss_rate_hz=gnss_rate_hz,
+    ).whole()  # fmt: skip
+
+
+def simulate_stream(
+    scenario: str = "drive",
+    *,
+    duration_s: float | None = None,
+    rate_hz: float = 200.0,
+    seed: int = 0,
+    errors: SensorErrors | None = None,
+    errors_seed: int | None = None,
+    location: tuple[float, float, float] = DEFAULT_LOCATION,
+    decimal_year: float = DEFAULT_DECIMAL_YEAR,
+    mounting: FloatArray | None = None,
+    events: Sequence[MagEvent] | None = None,
+    dynamics: float = 1.0,
+    gnss_rate_hz: float | None = None,
+) -> DriveStream:
+    """Simulate a scenario as a :class:`~headingkit.simulation.generator.DriveStream`: samples with full truth,
+    made range by range as they are read (memory bounded whatever the duration; equal to :func:`simulate`).
 
     Args:
         scenario: one of :data:`SCENARIOS`.
@@ -171,6 +188,8 @@ def simulate(
     if scenario == "mounting-error":
         r_bs = rotation_z(np.radians(MOUNTING_ERROR_DEG)) @ r_bs
     gnss_hz = DEFAULT_GNSS_RATE_HZ.get(scenario, 0.0) if gnss_rate_hz is None else float(gnss_rate_hz)
+    if gnss_hz:
+        check_gnss_rate(gnss_hz)
 
     streams = np.random.SeedSequence(int(seed)).spawn(7)  # plan, road, errors, noise, events, bias walk, GNSS
     field: EarthField = earth_field(*location, when=decimal_year)
@@ -181,62 +200,16 @@ def simulate(
             else SensorErrors.random(np.random.default_rng(streams[2]))
         )
     n = round(duration * rate_hz) + 1
-    t = np.arange(n) / rate_hz
-
-    att = _attitude(scenario, n, rate_hz, duration, streams, dynamics)
-    truth, r_nb = inertial_truth(att.roll, att.pitch, att.yaw, att.velocity_ned, rate_hz)
-
+    motion = _motion(scenario, n, rate_hz, duration, streams, dynamics)
     ev = (
         tuple(events)
         if events is not None
         else tuple(_events_for(scenario, duration, field.field_strength_ut, np.random.default_rng(streams[4])))
     )
-    ev = tuple(sorted(ev, key=lambda e: e.t_start_s))
-    disturbance_ned, hard_iron, disturbed = apply_events(ev, t, errors.hard_iron)
-
-    field_body = rotate_inverse(r_nb, np.broadcast_to(field.ned_ut(), (n, 3)))
-    disturbance_body = rotate_inverse(r_nb, disturbance_ned)
-    to_sensor = r_bs.T
-    noise = np.random.default_rng(streams[3])
-    bias = gyro_bias_history(errors, n, rate_hz, np.random.default_rng(streams[5]))
-    gyr = measure_gyro(truth.omega_body @ to_sensor.T, bias, errors, noise)
-    acc = measure_acc(truth.specific_force_body @ to_sensor.T, att.speed, errors, noise)
-    mag = measure_mag((field_body + disturbance_body) @ to_sensor.T, hard_iron, errors, noise)
-
-    gnss = None
-    if gnss_hz:
-        gnss = simulate_gnss(t, att.velocity_ned, att.yaw, location=location, rate_hz=gnss_hz,
-                             rng=np.random.default_rng(streams[6]))  # fmt: skip
-
-    q = quat_normalize(truth.quat_nb)
-    # The Euler angles are the generating ones (|pitch| < 90° in every scenario), no need to convert back.
-    roll, pitch = wrap_pi(att.roll), att.pitch
-    true_heading = wrap_360(np.degrees(att.yaw))
-    return SimulatedDrive(
-        t=t,
-        gyr=gyr,
-        acc=acc,
-        mag=mag,
-        quat_nb=q,
-        heading_deg=wrap_360(true_heading - field.declination_deg),
-        true_heading_deg=true_heading,
-        roll_deg=np.degrees(roll),
-        pitch_deg=np.degrees(pitch),
-        gyro_bias=bias,
-        speed_mps=att.speed,
-        mag_disturbed=disturbed,
-        hard_iron=hard_iron,
-        omega_body=truth.omega_body,
-        specific_force_body=truth.specific_force_body,
-        field_body=field_body,
-        disturbance_body=disturbance_body,
-        errors=errors,
-        field=field,
-        events=ev,
-        mounting=r_bs,
-        scenario=scenario,
-        seed=int(seed),
-        rate_hz=float(rate_hz),
-        gnss=gnss,
-        faults=scenario_faults(scenario, duration),
-    )
+    spec = DriveSpec(
+        scenario=scenario, seed=int(seed), rate_hz=float(rate_hz), n=n, motion=motion, errors=errors, field=field,
+        events=tuple(sorted(ev, key=lambda e: e.t_start_s)), mounting=r_bs, location=location, gnss_rate_hz=gnss_hz,
+        faults=scenario_faults(scenario, duration), noise_seed=streams[3], bias_seed=streams[5],
+        gnss_seed=streams[6],
+    )  # fmt: skip
+    return DriveStream(spec)

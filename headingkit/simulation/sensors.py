@@ -21,6 +21,7 @@ import numpy as np
 
 from headingkit.conventions import FloatArray, quat_from_rotvec, quat_to_matrix
 from headingkit.errors import ConfigError
+from headingkit.simulation.randomness import advanced_copy
 
 
 def _frozen(a: Any, shape: tuple[int, ...], name: str) -> FloatArray:
@@ -120,9 +121,43 @@ class SensorErrors:
 
 def gyro_bias_history(errors: SensorErrors, n: int, rate_hz: float, rng: np.random.Generator) -> FloatArray:
     """(N,3) gyro bias: ``b_g0`` plus a random walk with density ``gyro_bias_walk`` (rad/s/√s)."""
-    steps = rng.normal(0.0, errors.gyro_bias_walk / np.sqrt(rate_hz), size=(n, 3))
-    steps[0] = 0.0
-    return errors.gyro_bias + np.cumsum(steps, axis=0)
+    return GyroBiasWalk(errors, rate_hz, rng).next(n)
+
+
+class GyroBiasWalk:
+    """The gyro bias of consecutive ranges of samples (:func:`gyro_bias_history` in pieces, equal to it)."""
+
+    def __init__(self, errors: SensorErrors, rate_hz: float, rng: np.random.Generator) -> None:
+        self.errors = errors
+        self.sigma = errors.gyro_bias_walk / np.sqrt(rate_hz)
+        self.rng = rng
+        self.walked: FloatArray | None = None  # the walk at the last sample so far (None: no sample yet)
+
+    def next(self, m: int) -> FloatArray:
+        """(m,3) bias of the next ``m`` samples, rad/s."""
+        steps = self.rng.normal(0.0, self.sigma, size=(m, 3))
+        if self.walked is None:
+            steps[:1] = 0.0  # the walk starts at b_g0
+            walk = np.cumsum(steps, axis=0)
+        else:
+            walk = np.cumsum(np.vstack([self.walked[None, :], steps]), axis=0)[1:]
+        if m:
+            self.walked = walk[-1].copy()
+        return self.errors.gyro_bias + walk
+
+
+class SensorNoise:
+    """The white noise of the three sensors from one stream (``rng``) over a drive of ``n`` samples, by range.
+
+    The stream holds the gyro noise of every sample, then the accelerometer's, then the magnetometer's (3·N
+    standard normals each, the order a whole-drive simulation draws them in); each part is read by its own copy
+    of the stream (:func:`~headingkit.simulation.randomness.advanced_copy`).
+    """
+
+    def __init__(self, rng: np.random.Generator, n: int) -> None:
+        self.gyro = rng
+        self.acc = advanced_copy(rng, 3 * n)
+        self.mag = advanced_copy(self.acc, 3 * n)
 
 
 def measure_gyro(
@@ -146,4 +181,5 @@ def measure_mag(
 ) -> FloatArray:
     """Raw magnetometer samples (N,3) µT: ``K_e M field + h(t) + noise`` (field in IMU sensor axes, µT)."""
     distortion = errors.soft_iron @ errors.misalignment
-    return field_sensor @ distortion.T + hard_iron + rng.normal(0.0, errors.mag_noise_ut, size=field_sensor.shape)
+    noise = rng.normal(0.0, errors.mag_noise_ut, size=field_sensor.shape)
+    return np.einsum("ij,nj->ni", distortion, field_sensor) + hard_iron + noise
