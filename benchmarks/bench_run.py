@@ -21,7 +21,8 @@ Live stream (issue 17): the same paced 200 Hz run, recording on, for ``--live-du
 ``/ekf/state`` and ``/tf``, and with one subscribed to every topic (``/can/rx`` included). The viewer is
 ``tests/ws_viewer.py`` in a process of its own (its CPU is not counted); the CPU share is that of every thread of
 the run's process (the Foxglove SDK's native threads included, read from /proc) over the steady part, less the
-simulator's emitter. ``--only-live`` runs just that.
+simulator's emitter; each configuration ``--live-repeats`` times (default 2), interleaved. ``--only-live`` runs
+just that.
 """
 
 from __future__ import annotations
@@ -39,6 +40,9 @@ import tempfile
 import threading
 import time
 from pathlib import Path
+from typing import Any
+
+import numpy as np
 
 from headingkit.cli import main as cli_main
 
@@ -66,13 +70,14 @@ def main() -> None:
     parser.add_argument("--background-load", type=float, default=3200.0, help="other traffic, frames/s")
     parser.add_argument("--only-load", action="store_true", help="only the run under background load")
     parser.add_argument("--live-duration", type=float, default=40.0, help="length of the paced --foxglove runs, s")
+    parser.add_argument("--live-repeats", type=int, default=2, help="runs of each --foxglove configuration")
     parser.add_argument("--only-live", action="store_true", help="only the runs with and without --foxglove")
     opts = parser.parse_args()
     if opts.only_load:
         _under_load(opts.background_load, opts.load_duration)
         return
     if opts.only_live:
-        _live_stream(opts.live_duration)
+        _live_stream(opts.live_duration, opts.live_repeats)
         return
     with tempfile.TemporaryDirectory() as tmp:
         logs = str(Path(tmp) / "logs")
@@ -120,7 +125,7 @@ def main() -> None:
             f"    => a live run (all threads but the simulator's emitter, which stands in for the CAN controller): "
             f"{100 * live:.2f} % of one core"
         )
-    _live_stream(opts.live_duration)
+    _live_stream(opts.live_duration, opts.live_repeats)
 
 
 def _under_load(frames_per_s: float, duration_s: float) -> None:
@@ -166,45 +171,62 @@ def _free_port() -> int:
         return int(s.getsockname()[1])
 
 
-def _live_stream(duration_s: float) -> None:
-    """CPU share of the paced 200 Hz run without and with --foxglove (no viewer, 4 topics, every topic)."""
+def _live_stream(duration_s: float, repeats: int = 2) -> None:
+    """CPU share of the paced 200 Hz run without and with --foxglove (no viewer, 4 topics, every topic), each
+    configuration run ``repeats`` times, interleaved (the machine's other load drifts between runs)."""
     load = os.getloadavg()[0]
-    rows = []
+    configs = (
+        ("recording, no --foxglove", False, None),
+        ("--foxglove, no viewer", True, None),
+        (f"--foxglove, 1 viewer: {', '.join(LIVE_TOPICS)}", True, LIVE_TOPICS),
+        ("--foxglove, 1 viewer: every topic (/can/rx included)", True, ()),
+    )
+    runs: dict[str, list[tuple[float, float, dict[str, Any], dict[str, int]]]] = {c[0]: [] for c in configs}
     with tempfile.TemporaryDirectory() as tmp:
         base = ["run", "--simulate", "--quiet", "--seed", "1", "--duration", str(duration_s), "--realtime",
                 "--log-dir", tmp, "--json"]  # fmt: skip
-        for label, live, topics in (
-            ("recording, no --foxglove", False, None),
-            ("--foxglove, no viewer", True, None),
-            (f"--foxglove, 1 viewer: {', '.join(LIVE_TOPICS)}", True, LIVE_TOPICS),
-            ("--foxglove, 1 viewer: every topic (/can/rx included)", True, ()),
-        ):
-            port = _free_port()
-            args = [*base, *(["--foxglove", "--foxglove-port", str(port)] if live else [])]
-            viewer = None
-            if topics is not None:
-                cmd = [sys.executable, str(VIEWER), f"ws://127.0.0.1:{port}", *topics]
-                viewer = subprocess.Popen(cmd, stdout=subprocess.PIPE, text=True)
-            out = io.StringIO()
-            with contextlib.redirect_stdout(out):
-                shares = _task_shares(args)
-            summary = json.loads(out.getvalue())
-            got = json.loads(viewer.communicate(timeout=120)[0] or "{}") if viewer is not None else {}
-            share = sum(v for k, v in shares.items() if not k.startswith("headingkit-emitter"))
-            rows.append((label, share, summary, got, shares))
-    print(f"\nlive stream: paced 200 Hz run, recording on, {duration_s:g} s each  [load {load:.2f} at the start]")
-    base_share = rows[0][1]
-    for label, share, summary, got, shares in rows:
-        fox = summary.get("foxglove") or {}
-        extra = f" (+{100 * (share - base_share):.2f} % of a core)" if fox else ""
-        print(f"  {label}: {100 * share:.2f} % of one core{extra}")
-        if fox:
-            heading = got.get("/heading", 0)
-            print(f"    sent {fox['messages_sent']:,} messages, dropped {fox['messages_dropped']}, the viewer got "
-                  f"{sum(got.values()):,} ({heading:,} on /heading of {summary['samples']:,} samples); block "
-                  f"latency max {summary['block_latency']['max_ms']:.1f} ms")  # fmt: skip
-            sdk = sum(v for k, v in shares.items() if k.startswith("tokio") or k.startswith("headingkit-foxglove"))
-            print(f"    of which the sender thread and the SDK's threads: {100 * sdk:.2f} %")
+        for _ in range(repeats):
+            for label, live, topics in configs:
+                runs[label].append(_live_run(base, live, topics))
+    print(f"\nlive stream: paced 200 Hz run, recording on, {duration_s:g} s each, {repeats} runs per line, "
+          f"interleaved  [load {load:.2f} at the start]")  # fmt: skip
+    base_share = float(np.mean([r[0] for r in runs[configs[0][0]]]))
+    for label, live, _ in configs:
+        shares = [r[0] for r in runs[label]]
+        mean = float(np.mean(shares))
+        each = ", ".join(f"{100 * v:.2f}" for v in shares)
+        added = f"; added: {100 * (mean - base_share):+.2f} % of a core" if live else ""
+        print(f"  {label}: {100 * mean:.2f} % of one core (runs: {each} %){added}")
+        if live:
+            summary, got = runs[label][-1][2:]
+            fox = summary["foxglove"]
+            sdk_mean = float(np.mean([r[1] for r in runs[label]]))
+            print(f"    the sender thread and the SDK's threads alone: {100 * sdk_mean:.2f} %; last run: sent "
+                  f"{fox['messages_sent']:,} messages, dropped {fox['messages_dropped']}, the viewer got "
+                  f"{sum(got.values()):,} ({got.get('/heading', 0):,} on /heading of {summary['samples']:,} "
+                  f"samples); block latency max {summary['block_latency']['max_ms']:.1f} ms")  # fmt: skip
+
+
+def _live_run(
+    base: list[str], live: bool, topics: tuple[str, ...] | None
+) -> tuple[float, float, dict[str, Any], dict[str, int]]:
+    """One paced run (with a viewer process subscribed to ``topics``, () = every topic, None = no viewer): the CPU
+    share of the run's threads less the emitter, that of the live stream's own threads, the summary, what the
+    viewer got per topic."""
+    port = _free_port()
+    args = [*base, *(["--foxglove", "--foxglove-port", str(port)] if live else [])]
+    viewer = None
+    if topics is not None:
+        cmd = [sys.executable, str(VIEWER), f"ws://127.0.0.1:{port}", *topics]
+        viewer = subprocess.Popen(cmd, stdout=subprocess.PIPE, text=True)
+    out = io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(io.StringIO()):
+        shares = _task_shares(args)
+    summary = json.loads(out.getvalue())
+    got = json.loads(viewer.communicate(timeout=120)[0] or "{}") if viewer is not None else {}
+    share = sum(v for k, v in shares.items() if not k.startswith("headingkit-emitter"))
+    own = sum(v for k, v in shares.items() if k.startswith(("tokio", "headingkit-foxglove")))
+    return share, own, summary, got
 
 
 def _task_shares(args: list[str], *, skip_s: float = 3.0, period_s: float = 0.5) -> dict[str, float]:

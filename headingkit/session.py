@@ -187,8 +187,8 @@ def run_session(
                 _block(pipeline, samples, fixes, recorder, truth, publisher, on_block, source, summary)
                 fixes = None
                 if live is not None and recorder is not None and summary.samples:
-                    for note in live.take_events():
-                        recorder.log("info", note, round(summary.t_last * 1e9))
+                    for level, note in live.take_events():
+                        recorder.log(level, note, round(summary.t_last * 1e9))
             if fixes is not None and len(fixes):  # a batch without samples: the fixes wait in the pipeline
                 pipeline.process_samples([], fixes)
             if done:

@@ -18,13 +18,17 @@ Back-pressure
 Viewers
     The server's listener notes a viewer's first subscription and its last unsubscription (a viewer that closes
     the connection unsubscribes from everything); :meth:`LiveStream.take_events` hands those notes to the session,
-    which logs them on ``/log``. Neither is ever an error.
+    which logs them on ``/log``. Neither is ever an error. What the SDK itself reports through Python logging
+    (logger ``foxglove``, e.g. a write to a viewer that went away) is noted the same way while the stream runs,
+    each distinct message once per block with its count, instead of going to stderr (where it would break into
+    the live status display).
 """
 
 from __future__ import annotations
 
 import collections
 import importlib
+import logging
 import threading
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
@@ -113,21 +117,38 @@ class _Batch:
     data: list[bytes]
 
 
+SDK_LOGGER = "foxglove"
+"""The Python logger the Foxglove SDK reports through (its server: ``foxglove.websocket.server``)."""
+
+
 class _Viewers:
-    """The server listener (the SDK calls it from its own threads): who watches what, and notes for ``/log``."""
+    """The server listener (the SDK calls it from its own threads): who watches what, and notes for ``/log``
+    (with the SDK's own warnings, from :class:`_SdkLog`)."""
 
     def __init__(self) -> None:
         self.lock = threading.Lock()
         self.watching: dict[int, set[str]] = {}
         self.seen = 0
-        self.notes: list[str] = []
+        self.notes: list[tuple[str, str]] = []
+        self.sdk: dict[tuple[str, str], int] = {}
 
-    def on_subscribe(self, client: Client, channel: ChannelView) -> None:
+    def note_sdk(self, level: str, text: str) -> None:
+        with self.lock:
+            self.sdk[level, text] = self.sdk.get((level, text), 0) + 1
+
+    def take(self) -> list[tuple[str, str]]:
+        """The notes since the last call, then the SDK's messages (repeats counted), as (level, text)."""
+        with self.lock:
+            notes, self.notes = self.notes, []
+            sdk, self.sdk = self.sdk, {}
+        return notes + [(level, text if n == 1 else f"{text} (×{n})") for (level, text), n in sdk.items()]
+
+    def on_subscribe(self, client: Client, channel: ChannelView) -> None:  # the SDK's ServerListener
         with self.lock:
             topics = self.watching.setdefault(client.id, set())
             if not topics:
                 self.seen += 1
-                self.notes.append(f"Foxglove viewer {client.id} connected (first topic: {channel.topic})")
+                self.notes.append(("info", f"Foxglove viewer {client.id} connected (first topic: {channel.topic})"))
             topics.add(channel.topic)
 
     def on_unsubscribe(self, client: Client, channel: ChannelView) -> None:
@@ -139,9 +160,21 @@ class _Viewers:
             if not topics:
                 del self.watching[client.id]
                 self.notes.append(
-                    f"Foxglove viewer {client.id} left (disconnected or unsubscribed from every topic); "
-                    "the run and its recording go on"
-                )
+                    ("info", f"Foxglove viewer {client.id} left (disconnected or unsubscribed from every topic); "
+                     "the run and its recording go on")
+                )  # fmt: skip
+
+
+class _SdkLog(logging.Handler):
+    """The SDK's warnings and errors (logger :data:`SDK_LOGGER`) as notes for ``/log``."""
+
+    def __init__(self, viewers: _Viewers) -> None:
+        super().__init__(level=logging.WARNING)
+        self.viewers = viewers
+
+    def emit(self, record: logging.LogRecord) -> None:
+        level = "error" if record.levelno >= logging.ERROR else "warning"
+        self.viewers.note_sdk(level, f"Foxglove server: {record.getMessage()}")
 
 
 class LiveStream(RecordSink):
@@ -167,6 +200,7 @@ class LiveStream(RecordSink):
         self._server: WebSocketServer | None = None
         self._channels: dict[str, Channel] = {}
         self._viewers = _Viewers()
+        self._sdk_log = _SdkLog(self._viewers)
         self._cond = threading.Condition()
         self._queue: collections.deque[_Batch] = collections.deque()
         self._queued = 0
@@ -175,6 +209,7 @@ class LiveStream(RecordSink):
         self._sent = 0
         self._stopping = False
         self._sender: threading.Thread | None = None
+        self._sdk_propagates: bool | None = None
         self.port = settings.port
 
     # ---------------------------------------------------------------------------------------------- lifecycle
@@ -195,6 +230,9 @@ class LiveStream(RecordSink):
             ConfigError: the server cannot listen on host:port (port in use, unknown host, no permission).
         """
         fg = self._foxglove = require_foxglove()
+        sdk_log = logging.getLogger(SDK_LOGGER)
+        sdk_log.addHandler(self._sdk_log)
+        self._sdk_propagates, sdk_log.propagate = sdk_log.propagate, False
         self._context = fg.Context()
         for topic in self._topics:
             self._channel(topic)
@@ -205,6 +243,7 @@ class LiveStream(RecordSink):
                 message_backlog_size=s.viewer_backlog,
             )  # fmt: skip
         except (RuntimeError, OSError, ValueError) as err:
+            self._release_sdk_log()
             raise ConfigError(
                 f"Foxglove live stream: cannot listen on {s.host}:{s.port} ({self._origin}): {_reason(err)}; "
                 "choose another port (0: any free one) or host (127.0.0.1: this machine only)"
@@ -224,6 +263,14 @@ class LiveStream(RecordSink):
         if self._server is not None:
             self._server.stop()
             self._server = None
+        self._release_sdk_log()
+
+    def _release_sdk_log(self) -> None:
+        """Give the SDK's logger back as it was before :meth:`start`."""
+        if self._sdk_propagates is not None:
+            sdk_log = logging.getLogger(SDK_LOGGER)
+            sdk_log.removeHandler(self._sdk_log)
+            sdk_log.propagate, self._sdk_propagates = self._sdk_propagates, None
 
     @property
     def url(self) -> str:
@@ -241,11 +288,10 @@ class LiveStream(RecordSink):
             return LiveStatus(self.url, viewers, seen, self._sent, self._dropped, self._queued, self._max_queued,
                               self.settings.queue_messages, watched)  # fmt: skip
 
-    def take_events(self) -> list[str]:
-        """The viewer notes since the last call (connected, left), oldest first, for ``/log``."""
-        with self._viewers.lock:
-            notes, self._viewers.notes = self._viewers.notes, []
-        return notes
+    def take_events(self) -> list[tuple[str, str]]:
+        """What happened since the last call, for ``/log``, as (level, text): viewers connected and left (oldest
+        first), then the SDK's warnings and errors (each once, with its count)."""
+        return self._viewers.take()
 
     # -------------------------------------------------------------------------------------------------- the sink
     def write_block(self, topic: str, t_ns: ArrayLike, columns: Mapping[str, ArrayLike]) -> None:

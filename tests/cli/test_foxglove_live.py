@@ -107,7 +107,7 @@ def _message_count(paths: list[Path]) -> int:
 def test_the_run_prints_its_url_once_and_finishes(session: dict[str, Any]) -> None:
     assert session["code"] == 0, session["stderr"]
     assert session["summary"]["foxglove"]["url"] == session["url"]
-    assert "foxglove: live at" not in session["stderr"], "the URL is printed once, at the start"
+    assert session["stderr"].strip() == "", "the URL is printed once, at the start; the SDK's messages go to /log"
     assert session["summary"]["samples"] == round(RUN_S * RATE_HZ) + 1
 
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import logging
 import socket
 import threading
 import time
@@ -153,3 +154,22 @@ def test_without_foxglove_sdk_the_message_says_how_to_install(monkeypatch: pytes
     monkeypatch.setattr(live_module.importlib, "import_module", missing)
     with pytest.raises(MissingLiveExtraError, match=r"pip install 'headingkit\[live\]'"):
         LiveStream(FoxgloveSettings(port=0)).start()
+
+
+def test_the_sdks_own_messages_go_to_the_notes_not_stderr(capsys: pytest.CaptureFixture[str]) -> None:
+    """A client that is no WebSocket viewer makes the SDK log an error: it becomes a /log note (repeats counted),
+    and nothing reaches stderr, where it would break into the live status."""
+    with LiveStream(FoxgloveSettings(port=0)) as live:
+        for _ in range(2):
+            with socket.create_connection(("127.0.0.1", live.port)) as sock:
+                sock.sendall(b"GET / HTTP/1.1\r\nHost: x\r\n\r\n")  # no WebSocket upgrade
+                sock.recv(1024)
+        deadline = time.monotonic() + 5.0
+        notes: list[tuple[str, str]] = []
+        while not notes and time.monotonic() < deadline:
+            time.sleep(0.05)
+            notes = live.take_events()
+    assert notes and all(text.startswith("Foxglove server: ") for _, text in notes), notes
+    assert {level for level, _ in notes} <= {"warning", "error"}
+    assert capsys.readouterr().err == ""
+    assert logging.getLogger("foxglove").propagate, "the SDK's logger is given back as it was"
