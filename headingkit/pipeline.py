@@ -24,7 +24,7 @@ from headingkit.calibration import Calibration
 from headingkit.config import VehicleConfig
 from headingkit.conventions import FloatArray
 from headingkit.errors import InputError
-from headingkit.fusion.filter import FilterState, HeadingFilter
+from headingkit.fusion.filter import HeadingFilter
 from headingkit.fusion.result import HeadingResult
 from headingkit.fusion.settings import FusionSettings
 from headingkit.fusion.wmm import EarthField
@@ -339,8 +339,7 @@ class Pipeline:
         moved meanwhile): the filter starts its attitude afresh from the next samples (tilt from the accelerometer,
         heading from the magnetometer), keeping what it learned of the sensors (gyro and accelerometer bias, the
         field reference)."""
-        old = self.filter.state
-        self.filter.state = FilterState(bias=list(old.bias), acc_bias=list(old.acc_bias), reference=old.reference)
+        self.filter.restart_attitude()
         self.counters.reacquisitions += 1
 
     def process_samples(self, samples: Sequence[ImuSample], gnss: GnssFixes | None = None) -> BlockOutput | None:

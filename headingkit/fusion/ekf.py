@@ -1,193 +1,115 @@
-"""The error-state EKF container (filterpy) and the small quaternion helpers of the per-update loop.
+"""The error-state EKF (filterpy): state layout, transition, process noise and a gain-constrained update.
 
-Error state ``x = [δθ (3), δb (3), δa (2)]``: ``δθ`` is a rotation vector in the *world* (NED) frame,
-``q_true = Exp(δθ) ⊗ q̂``, ``δb`` corrects the gyro bias, ``b_true = b̂ + δb``, and ``δa`` the horizontal
-(body x, y) accelerometer bias, ``a_true = â + δa``, m/s². In this parametrisation the attitude error does not
-depend on the rotation rate:
+Error state ``x = [δθ (3), δb (3), δa (2), δβ (1)]``:
 
-    δθ̇ = −R_nb δb − R_nb n_g,      δḃ = n_b,      δȧ = n_a
+* ``δθ``: attitude error, a rotation vector in the *world* (NED) frame, ``q_true = Exp(δθ) ⊗ q̂``, rad;
+* ``δb``: gyro bias error, ``b_true = b̂ + δb``, rad/s (body);
+* ``δa``: horizontal (body x, y) accelerometer bias error, m/s²;
+* ``δβ``: error of the local field direction ``β`` — how far east of the reference (magnetic) north the field
+  the sensor sees points, rad. ``β`` is a first-order Gauss–Markov process (σ ``mag_direction_sigma_deg``,
+  correlation time ``mag_direction_tau_s``): the local field wanders a little from place to place (steel nearby,
+  an imperfect calibration), so the heading can never be known better than that from the magnetometer alone.
+  This is what keeps the heading σ honest on real data.
 
-so over one update interval ``F = [[I, −∑ R_nb,k dt_k, 0], [0, I, 0], [0, 0, I]]`` and the yaw error is simply
-``δθ_z`` (heading σ is ``√P[2, 2]``). After every update the error is injected into the nominal state and ``x`` is
-reset to zero (the reset Jacobian is the identity to first order).
+In this parametrisation the attitude error does not depend on the rotation rate:
 
-filterpy's :class:`~filterpy.kalman.ExtendedKalmanFilter` holds ``x``, ``P``, ``F``, ``Q`` and does ``predict()``
-and the unconstrained ``update()``; :meth:`ErrorStateEKF.update_constrained` adds a Joseph-form update whose gain
-may not touch chosen states (the heading-only magnetometer update never changes roll/pitch).
+    δθ̇ = −R_nb δb − R_nb n_g,   δḃ = n_b,   δȧ = n_a,   δβ̇ = −δβ / τ_β + n_β
+
+so over one update interval of length T, with ``G = ∑ R_nb,k dt_k`` (s) and ``φ = exp(−T / τ_β)``:
+
+    F = [[I₃, −G, 0, 0], [0, I₃, 0, 0], [0, 0, I₂, 0], [0, 0, 0, φ]]
+
+The yaw error is ``δθ_z``: the heading σ is ``√P[2, 2]``. After every update the error is injected into the nominal
+state and ``x`` is reset to zero (the reset Jacobian is the identity to first order).
+
+filterpy's :class:`~filterpy.kalman.ExtendedKalmanFilter` holds ``x``, ``P``, ``F``, ``Q`` and does ``predict()``;
+:meth:`ErrorStateEKF.update_constrained` is the Joseph-form update whose gain may not touch chosen states (the
+heading-only magnetometer update never changes roll/pitch).
 """
 
 from __future__ import annotations
-
-import math
-from typing import Any
 
 import numpy as np
 from filterpy.kalman import ExtendedKalmanFilter
 
 from headingkit.conventions import FloatArray
 
-try:  # numpy's own inverse gufunc (what ``np.linalg.inv`` calls) without its per-call ``errstate`` wrapper
-    from numpy.linalg import _umath_linalg
-
-    def _inv(a: FloatArray) -> FloatArray:
-        """``np.linalg.inv`` of a symmetric positive definite innovation covariance (same LAPACK routine; ``a`` is
-        float64, so the ufunc's own type resolution picks the ``d->d`` loop that ``np.linalg.inv`` asks for)."""
-        return _umath_linalg.inv(a)  # type: ignore[no-any-return]
-
-except (ImportError, AttributeError):  # pragma: no cover - another numpy layout
-    _inv = np.linalg.inv
-
-DIM_X = 8
+DIM_X = 9
+ATTITUDE = slice(0, 3)
+GYRO_BIAS = slice(3, 6)
+ACC_BIAS = slice(6, 8)
+FIELD_DIRECTION = 8
 N_REPORTED = 6  # states whose variances are reported per sample (attitude and gyro bias)
-_NOTHING_FROZEN = np.zeros(DIM_X, dtype=bool)
-Quat = tuple[float, float, float, float]
+
+#: Gain masks of :meth:`ErrorStateEKF.update_constrained`.
+FREEZE_NOTHING = np.zeros(DIM_X, dtype=bool)
+FREEZE_ACC_BIAS = np.isin(np.arange(DIM_X), [6, 7])
+FREEZE_TILT = np.isin(np.arange(DIM_X), [0, 1, 6, 7])  # the heading update: roll, pitch and acc bias held
+
+
+def transition(g_mat: FloatArray, direction_decay: float) -> FloatArray:
+    """``F`` of one update interval (module docstring): ``g_mat`` = ``G`` (3, 3) s, ``direction_decay`` = φ."""
+    f = np.eye(DIM_X)
+    f[ATTITUDE, GYRO_BIAS] = -g_mat
+    f[FIELD_DIRECTION, FIELD_DIRECTION] = direction_decay
+    return f
+
+
+def process_noise(q_attitude: float, q_bias: float, q_acc_bias: float, q_direction: float) -> FloatArray:
+    """``Q = diag(q_att I₃, q_bias I₃, q_acc I₂, q_β)`` (rad², (rad/s)², (m/s²)², rad²)."""
+    return np.diag([q_attitude] * 3 + [q_bias] * 3 + [q_acc_bias] * 2 + [q_direction])
 
 
 class ErrorStateEKF(ExtendedKalmanFilter):  # type: ignore[misc]
-    """filterpy EKF over the 8-state attitude / gyro-bias / accelerometer-bias error, with a gain-constrained update."""
+    """filterpy EKF over the 9-state error (module docstring), with a gain-constrained Joseph update."""
 
     def __init__(self) -> None:
         super().__init__(dim_x=DIM_X, dim_z=1)
-        self._eye = np.eye(DIM_X)
-        self._q = np.zeros((DIM_X, DIM_X))
-        self._diag_q = self._q.reshape(-1)[:: DIM_X + 1]  # view of its diagonal (the rest stays zero)
+        self.x = np.zeros(DIM_X)  # a flat error state (filterpy's default is a column)
 
-    def set_process_noise(self, q_att: float, q_bias: float, q_acc: float) -> None:
-        """``Q = diag(q_att I₃, q_bias I₃, q_acc I₂)``, written into filterpy's ``Q`` in place."""
-        self._diag_q[:] = (q_att, q_att, q_att, q_bias, q_bias, q_bias, q_acc, q_acc)
-        self.Q = self._q
-
-    def predict_x(self, u: Any = 0) -> None:
-        """filterpy's state predict ``x⁻ = F x + B u``, the hook its ``predict()`` calls before the covariance predict.
-
-        This filter has no control input (``B = 0``, ``u = 0``), so ``B u`` is an integer 0 and the sum is
-        ``F x + 0.0``: the same numbers (the same ``dot``, and adding the integer 0 adds 0.0), without a numpy dot of
-        two Python ints and the promotion of its integer result. A control input, if ever given, takes filterpy's way.
-        """
-        if type(self.B) is int and self.B == 0 and type(u) is int and u == 0:
-            self.x = np.dot(self.F, self.x) + 0.0
-        else:
-            super().predict_x(u)
-
-    def set_bias_coupling(
-        self, g00: float, g01: float, g02: float, g10: float, g11: float, g12: float, g20: float, g21: float, g22: float
-    ) -> None:
-        """The attitude / gyro-bias block of ``F = [[I, −G, 0], [0, I, 0], [0, 0, I]]``: ``F[0:3, 3:6] = −G`` for
-        ``G`` (3×3, row-major, s) given element by element, written into filterpy's ``F`` in place (nine item writes
-        cost less than converting a nested list)."""
-        f = self.F
-        f[0, 3], f[0, 4], f[0, 5] = -g00, -g01, -g02
-        f[1, 3], f[1, 4], f[1, 5] = -g10, -g11, -g12
-        f[2, 3], f[2, 4], f[2, 5] = -g20, -g21, -g22
-
-    def update_linear(self, innovation: FloatArray, h: FloatArray, r: FloatArray) -> None:
-        """The standard EKF update of a linearised measurement given as its innovation ``z − h(x̂)``.
-
-        Same equations as filterpy's ``update`` (Joseph form); done here with numpy's ``inv`` because filterpy's
-        ``scipy.linalg.inv`` goes through scipy's batched, thread-pooled LAPACK wrapper, which for these 2×2…5×5
-        matrices costs up to milliseconds per call on a loaded machine (measured: median 10 µs, mean 690 µs).
-        """
-        self.update_constrained(innovation, h, r, _NOTHING_FROZEN)
-
-    def update_filterpy(self, innovation: FloatArray, h: FloatArray, r: FloatArray) -> None:
-        """filterpy's own ``update`` on the same innovation form (kept for cross-checking in tests)."""
-        zeros = np.zeros(innovation.shape[0])
-        self.update(innovation, _jacobian, _zero_measurement, R=r, args=(h,), hx_args=(zeros,))
+    def predict_interval(self, f: FloatArray, q: FloatArray) -> None:
+        """filterpy's predict with this interval's ``F`` and ``Q``: ``x = F x``, ``P = F P Fᵀ + Q``."""
+        self.F, self.Q = f, q
+        self.predict()
 
     def update_constrained(self, innovation: FloatArray, h: FloatArray, r: FloatArray, frozen: FloatArray) -> None:
-        """Joseph-form update with the gain rows of ``frozen`` states (bool mask, (DIM_X,)) forced to zero.
+        """Joseph-form update of a linearised measurement given as its innovation ``y = z − h(x̂)``.
 
-        The Joseph form ``P = (I − KH) P (I − KH)ᵀ + K R Kᵀ`` is exact for any gain, so the covariance stays honest
-        although ``K`` is no longer the optimal one.
+        ``K = P Hᵀ S⁻¹`` with ``S = H P Hᵀ + R``, then the gain rows of the ``frozen`` states (bool mask (DIM_X,))
+        are set to zero. The Joseph form ``P = (I − K H) P (I − K H)ᵀ + K R Kᵀ`` is exact for any gain, so the
+        covariance stays honest although ``K`` is then no longer the optimal one.
         """
         p = self.P
         pht = p @ h.T
         s = h @ pht + r
-        k = pht / s[0, 0] if s.shape[0] == 1 else pht @ _inv(s)
-        for part in _runs(frozen):
-            k[part] = 0.0
+        k = pht @ np.linalg.inv(s)
+        k[frozen] = 0.0
         self.x = self.x + k @ innovation
-        i_kh = self._eye - k @ h
+        i_kh = np.eye(DIM_X) - k @ h
         self.P = i_kh @ p @ i_kh.T + k @ r @ k.T
         self.S, self.K, self.y = s, k, innovation
 
-    def update_scalar(self, innovation: float, h: FloatArray, var: float, frozen: FloatArray) -> None:
-        """:meth:`update_constrained` of one measurement (``h`` (1, DIM_X), variance ``var``), without the (1,)
-        and (1, 1) arrays: the same products and sums, so the same numbers."""
+    def innovation_covariance(self, h: FloatArray, r: FloatArray) -> FloatArray:
+        """``S = H P Hᵀ + R`` of a measurement (for χ² gates before the update)."""
+        return h @ self.P @ h.T + r  # type: ignore[no-any-return]
+
+    def inflate(self, i: int, variance: float) -> None:
+        """Raise the variance of state ``i`` to at least ``variance`` by scaling its row and column (keeps P ≥ 0)."""
         p = self.P
-        pht = p @ h.T
-        s = float((h @ pht)[0, 0]) + var
-        k = pht / s
-        for part in _runs(frozen):
-            k[part] = 0.0
-        col = k[:, 0]
-        self.x = self.x + col * innovation
-        i_kh = self._eye - k * h  # outer product k hᵀ
-        self.P = i_kh @ p @ i_kh.T + (k * var) * col
-        self.S, self.K, self.y = np.array([[s]]), k, np.array([innovation])
+        if p[i, i] < variance:
+            k = np.sqrt(variance / p[i, i])
+            p[i, :] *= k
+            p[:, i] *= k
 
+    def cap_attitude_variance(self, limit: float) -> None:
+        """Limit each attitude variance to ``limit`` (rad²; an angle is never more uncertain than π)."""
+        p = self.P
+        for i in range(3):
+            if p[i, i] > limit:
+                k = np.sqrt(limit / p[i, i])
+                p[i, :] *= k
+                p[:, i] *= k
 
-_RUNS: dict[bytes, tuple[slice, ...]] = {}
-
-
-def _runs(mask: FloatArray) -> tuple[slice, ...]:
-    """The True runs of a (DIM_X,) bool mask as slices (cached): slice assignment is cheaper than a mask."""
-    key = mask.tobytes()
-    runs = _RUNS.get(key)
-    if runs is None:
-        idx = [i for i, v in enumerate(mask.tolist()) if v]
-        starts = [i for i in idx if i - 1 not in idx]
-        runs = tuple(slice(a, next(j for j in range(a, DIM_X + 1) if j not in idx)) for a in starts)
-        _RUNS[key] = runs
-    return runs
-
-
-def _jacobian(_x: FloatArray, h: FloatArray) -> FloatArray:
-    return h
-
-
-def _zero_measurement(_x: FloatArray, zeros: FloatArray) -> FloatArray:
-    return zeros
-
-
-# ------------------------------------------------------------------------------ scalar helpers (update loop)
-def qmul(p: Quat, q: Quat) -> Quat:
-    """Hamilton product of two w-first quaternions given as tuples."""
-    pw, px, py, pz = p
-    qw, qx, qy, qz = q
-    return (
-        pw * qw - px * qx - py * qy - pz * qz,
-        pw * qx + px * qw + py * qz - pz * qy,
-        pw * qy - px * qz + py * qw + pz * qx,
-        pw * qz + px * qy - py * qx + pz * qw,
-    )
-
-
-def qexp(vx: float, vy: float, vz: float) -> Quat:
-    """Quaternion of the rotation vector ``v`` (rad)."""
-    angle = math.sqrt(vx * vx + vy * vy + vz * vz)
-    if angle < 1e-8:
-        k = 0.5 - angle * angle / 48.0
-        return (1.0 - angle * angle / 8.0, vx * k, vy * k, vz * k)
-    k = math.sin(0.5 * angle) / angle
-    return (math.cos(0.5 * angle), vx * k, vy * k, vz * k)
-
-
-def qnormalize(q: Quat) -> Quat:
-    """Unit quaternion with w ≥ 0."""
-    w, x, y, z = q
-    n = math.sqrt(w * w + x * x + y * y + z * z)
-    if w < 0.0:
-        n = -n
-    return (w / n, x / n, y / n, z / n)
-
-
-def rotmat(q: Quat) -> tuple[float, float, float, float, float, float, float, float, float]:
-    """Row-major rotation matrix of a unit quaternion (body → world)."""
-    w, x, y, z = q
-    # (float constants: the same numbers as with ints, but no int → float conversion per operation)
-    return (
-        1.0 - 2.0 * (y * y + z * z), 2.0 * (x * y - w * z), 2.0 * (x * z + w * y),
-        2.0 * (x * y + w * z), 1.0 - 2.0 * (x * x + z * z), 2.0 * (y * z - w * x),
-        2.0 * (x * z - w * y), 2.0 * (y * z + w * x), 1.0 - 2.0 * (x * x + y * y),
-    )  # fmt: skip
+    def symmetrise(self) -> None:
+        """``P = ½ (P + Pᵀ)`` (round-off of the products)."""
+        self.P = 0.5 * (self.P + self.P.T)

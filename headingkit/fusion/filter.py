@@ -20,30 +20,35 @@ from typing import Any, Protocol
 import numpy as np
 from numpy.typing import ArrayLike
 
-from headingkit.conventions import STANDARD_GRAVITY, FloatArray
+from headingkit.conventions import STANDARD_GRAVITY, FloatArray, unit_quat_to_matrix
 from headingkit.errors import InputError
-from headingkit.fusion import preint as pi
-from headingkit.fusion.ekf import DIM_X, N_REPORTED, ErrorStateEKF, rotmat
+from headingkit.fusion import ekf
+from headingkit.fusion import preintegration as pi
+from headingkit.fusion.ekf import DIM_X, N_REPORTED, ErrorStateEKF
+from headingkit.fusion.field_trust import FieldMemory, FieldState, FieldTrust, TrustSettings
 from headingkit.fusion.result import FIELDS, HeadingResult, HeadingSample
 from headingkit.fusion.settings import FusionSettings
 from headingkit.fusion.tilt import tilt_heading
-from headingkit.fusion.update import BlockOutcome, Coefficients, UpdateMemory, update_block
+from headingkit.fusion.update import AccMemory, BlockOutcome, Coefficients, NavState, UpdateContext, update_block
 
 _BATCH_PIECE = 4096  # samples per process() call in estimate(): bounds the preintegration grid's memory
-# Columns of the per-block rows of _run: q_nb at the block start, gyro bias, reported variances, the update's
-# innovations (acc x, acc y, mag, |B|, dip) and, with at most _FEW_ROWS blocks, the block-start rotation matrix.
-_ROW_Q, _ROW_B, _ROW_P, _ROW_INNOV, _ROW_R = slice(0, 4), slice(4, 7), slice(7, 13), slice(13, 18), slice(18, 27)
-_FEW_ROWS = 8
-_GMAT_BROADCAST_MAX = 128  # samples up to which G = R_s A is one broadcast product (same numbers either way)
 
 
 class CalibrationLike(Protocol):
     """What the filter needs of a calibration (``headingkit.calibration.Calibration`` satisfies it)."""
 
-    soft_iron: Any
-    hard_iron: Any
-    rotation: Any
-    field_strength: float
+    @property
+    def soft_iron(self) -> Any: ...
+    @property
+    def hard_iron(self) -> Any: ...
+    @property
+    def rotation(self) -> Any: ...
+    @property
+    def field_strength(self) -> float: ...
+
+
+def _identity_nav() -> NavState:
+    return NavState(pi.IDENTITY.copy(), np.zeros(3), np.zeros(2))
 
 
 @dataclass(slots=True)
@@ -54,29 +59,31 @@ class FilterState:
     carry: pi.BlockCarry = field(
         default_factory=lambda: pi.BlockCarry(math.nan, 0, 0, 0, pi.IDENTITY.copy(), np.zeros(pi.N_FEATURES))
     )
-    quat: tuple[float, float, float, float] = (1.0, 0.0, 0.0, 0.0)  # q_nb at the start of the open block
-    bias: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])  # gyro bias, rad/s, body
-    covariance: FloatArray = field(default_factory=lambda: np.eye(DIM_X))  # error-state P (rad², (rad/s)², (m/s²)²)
-    reference: UpdateMemory = field(default_factory=UpdateMemory)
-    rest_time: float = 0.0
-    acc_lowpass: list[float] = field(default_factory=list)  # world-frame low-passed specific force, m/s², and J
-    acc_bias: list[float] = field(default_factory=lambda: [0.0, 0.0])  # horizontal accelerometer bias, m/s², body
-    last_outcome: BlockOutcome = field(
-        default_factory=lambda: BlockOutcome(True, True, False, (math.nan, math.nan), math.nan, math.nan, math.nan)
-    )
+    nav: NavState = field(default_factory=_identity_nav)  # attitude at the open block's start, biases, β
+    covariance: FloatArray = field(default_factory=lambda: np.eye(DIM_X))  # error-state P (see fusion.ekf)
+    acc: AccMemory = field(default_factory=AccMemory)
+    magnetic: FieldMemory = field(default_factory=lambda: FieldMemory(window_blocks=30))
+    last_outcome: BlockOutcome = field(default_factory=lambda: BlockOutcome(True, True, False))
     last_output: dict[str, Any] | None = None  # outputs of the last processed sample (held over NaN samples)
+
+    @property
+    def bias(self) -> FloatArray:
+        """Gyro bias, rad/s, body."""
+        return self.nav.gyro_bias
+
+    @property
+    def acc_bias(self) -> FloatArray:
+        """Horizontal accelerometer bias (body x, y), m/s²."""
+        return self.nav.acc_bias
 
     def copy(self) -> FilterState:
         return FilterState(
             initialized=self.initialized,
             carry=self.carry.copy(),
-            quat=self.quat,
-            bias=list(self.bias),
+            nav=self.nav.copy(),
             covariance=self.covariance.copy(),
-            reference=self.reference.copy(),
-            rest_time=self.rest_time,
-            acc_lowpass=list(self.acc_lowpass),
-            acc_bias=list(self.acc_bias),
+            acc=self.acc.copy(),
+            magnetic=self.magnetic.copy(),
             last_outcome=self.last_outcome,
             last_output=None if self.last_output is None else _copy_held(self.last_output),
         )
@@ -115,15 +122,19 @@ class HeadingFilter:
     ) -> None:
         self.settings = settings if settings is not None else FusionSettings()
         self._coef = Coefficients.from_settings(self.settings)
+        self._trust = FieldTrust(_trust_settings(self.settings))
         self.declination_rad = self.settings.declination_rad()
         self._earth = self.settings.earth_field()
         self._kf = ErrorStateEKF()
-        self._eye = np.eye(DIM_X)  # kf.F outside its gyro-bias block (which every update writes)
-        self._state = state.copy() if state is not None else FilterState()
+        self._state = state.copy() if state is not None else self._fresh_state()
         self._cal_matrix: FloatArray | None = None
         self._cal_offset: FloatArray | None = None
         self.calibration: CalibrationLike | None = None
         self.set_calibration(calibration, reset_reference=state is None)
+
+    def _fresh_state(self) -> FilterState:
+        window = max(2, math.ceil(self.settings.mag_window_s * self.settings.update_rate_hz))
+        return FilterState(magnetic=FieldMemory(window_blocks=window))
 
     # ------------------------------------------------------------------------------------------ state / config
     @property
@@ -151,16 +162,34 @@ class HeadingFilter:
             self._cal_matrix = rot @ np.asarray(calibration.soft_iron, dtype=float)
             self._cal_offset = np.asarray(calibration.hard_iron, dtype=float).reshape(3)
         if reset_reference:
-            ref = self._state.reference
-            strength = getattr(calibration, "field_strength", None) if calibration is not None else None
-            ref.norm = float(strength) if strength is not None and float(strength) > 0 else math.nan
-            ref.dip = math.nan if self._earth is None else self._earth.dip_rad
-            ref.cand_norm, ref.cand_time, ref.chi2_time = math.nan, 0.0, 0.0
-            ref.reacquire = self._state.initialized
+            mem = self._state.magnetic
+            strength = float(calibration.field_strength) if calibration is not None else math.nan
+            mem.norm = strength if strength > 0 else math.nan
+            mem.dip = math.nan if self._earth is None else self._earth.dip_rad
+            mem.norm_scatter_var = mem.dip_scatter_var = mem.rejected_time = 0.0
+            mem.offset = mem.offset_cov = None
+            mem.forget_window()
+            mem.reacquire = self._state.initialized
             # Field samples of the open block were calibrated the old way: drop them from its update.
             sums = self._state.carry.sums
             sums[pi.MAG_LOCAL] = 0.0
             sums[pi.MAG_NORM] = sums[pi.MAG_N] = 0.0
+
+    def restart_attitude(self) -> None:
+        """Acquire the attitude afresh from the next samples (after the IMU was gone long enough for the vehicle to
+        have moved), keeping what was learned about the sensors: gyro and accelerometer bias, the field reference."""
+        old = self._state
+        fresh = self._fresh_state()
+        fresh.nav.gyro_bias = old.nav.gyro_bias.copy()
+        fresh.nav.acc_bias = old.nav.acc_bias.copy()
+        keep = old.magnetic.copy()
+        keep.forget_window()
+        keep.offset = keep.offset_cov = None
+        keep.rejected_time = 0.0
+        keep.reacquire = False
+        fresh.magnetic = keep
+        self._state = fresh
+        self._keep_biases = True
 
     def _calibrate(self, mag: FloatArray) -> FloatArray:
         if self._cal_matrix is None or self._cal_offset is None:
@@ -263,21 +292,23 @@ class HeadingFilter:
         return HeadingResult.from_arrays(out, self.declination_rad)
 
     def _initialise(self, t0: float, acc: FloatArray, mag: FloatArray) -> None:
+        """Attitude from the first plausible sample (tilt-compensated heading), covariance from the settings."""
         st, s = self._state, self.settings
-        tilt = tilt_heading(acc, mag)
         st.initialized = True
-        st.quat = tuple(float(v) for v in tilt.quat)  # type: ignore[assignment]
-        st.bias = [0.0, 0.0, 0.0]
-        sig = [math.radians(s.init_tilt_sigma_deg)] * 2 + [math.radians(s.init_heading_sigma_deg)]
-        sig += [math.radians(s.gyro_bias_sigma_dps)] * 3
-        sig += [s.acc_bias_sigma_mps2] * 2
-        st.covariance = np.diag(np.square(sig))
+        st.nav.quat = np.asarray(tilt_heading(acc, mag).quat, dtype=float)
+        st.nav.field_direction = 0.0
+        if not getattr(self, "_keep_biases", False):
+            st.nav.gyro_bias = np.zeros(3)
+            st.nav.acc_bias = np.array([s.acc_bias_x_mps2, s.acc_bias_y_mps2], dtype=float)
+        self._keep_biases = False
+        sigmas = [math.radians(s.init_tilt_sigma_deg)] * 2 + [math.radians(s.init_heading_sigma_deg)]
+        sigmas += [math.radians(s.gyro_bias_sigma_dps)] * 3 + [s.acc_bias_sigma_mps2] * 2
+        sigmas += [math.radians(s.mag_direction_sigma_deg)]
+        st.covariance = np.diag(np.square(sigmas))
         st.carry = pi.BlockCarry(
             float(t0), math.floor(t0 * self._coef.rate_hz), 0, 0, pi.IDENTITY.copy(), np.zeros(pi.N_FEATURES)
         )
-        st.rest_time = 0.0
-        st.acc_lowpass = []
-        st.acc_bias = [float(s.acc_bias_x_mps2), float(s.acc_bias_y_mps2)]
+        st.acc = AccMemory()
 
     def _run(
         self,
@@ -294,107 +325,56 @@ class HeadingFilter:
     ) -> dict[str, Any]:
         """Preintegrate the samples ``idx``, update at every completed block; outputs of those samples."""
         st, c = self._state, self._coef
-        if idx.size != t.shape[0]:  # (preintegrate does not write to its inputs: all of them are used as they are)
+        if idx.size != t.shape[0]:
             t, g, a, m, acc_ok, mag_ok, hint = (v[idx] for v in (t, g, a, m, acc_ok, mag_ok, hint))
             speed = None if speed is None else speed[idx]
         pre, carry = pi.preintegrate(
-            t,
-            g,
-            a,
-            m,
-            acc_ok,
-            mag_ok,
-            hint,
-            st.carry,
-            rate_hz=c.rate_hz,
-            cap=c.cap,
-            max_gap_s=c.max_gap_s,
-            first_is_init=first_is_init,
-            speed=speed,
-        )
-        n_rows = pre.row_sums.shape[0]
-        lo = st.last_outcome
-        # Per-row results collected as one Python list of float rows (see _ROW_*) and converted once (a numpy row
-        # assignment per block costs more than the conversion of the whole list). With few rows the block-start
-        # rotation matrices are computed on floats here too.
-        few = n_rows <= _FEW_ROWS
-        list_rows: list[Any] = [
-            (*st.quat, *st.bias, *st.covariance.diagonal()[:N_REPORTED].tolist(), *(math.nan,) * 5,
-             *(rotmat(st.quat) if few else ()))
-        ]  # fmt: skip
-        list_flags: list[Any] = [(lo.mag_rejected, lo.acc_rejected, lo.at_rest)]
-
-        kf = self._kf
-        kf.x = np.zeros(DIM_X)
-        kf.P = st.covariance.copy()
-        kf.F = self._eye
-        q, bias, rest_time, ref = st.quat, st.bias, st.rest_time, st.reference
-        sums_all = pre.row_sums.tolist()
-        prefix_all = pre.row_prefix.tolist()
-        for r in range(n_rows - 1):
-            q, bias, rest_time, lo = update_block(
-                kf, c, q, bias, ref, rest_time, st.acc_lowpass, st.acc_bias, sums_all[r], tuple(prefix_all[r]), False
-            )
-            list_rows.append(
-                (*q, *bias, *kf.P.diagonal()[:N_REPORTED].tolist(), *lo.acc_innovation, lo.mag_innovation,
-                 lo.mag_norm, lo.mag_dip, *(rotmat(q) if few else ()))
-            )  # fmt: skip
-            list_flags.append((lo.mag_rejected, lo.acc_rejected, lo.at_rest))
-        rows = np.array(list_rows, dtype=float)
-        row_flags = np.array(list_flags, dtype=bool)
-        st.quat, st.bias, st.rest_time, st.last_outcome = q, bias, rest_time, lo
-        st.covariance = kf.P.copy()
+            t, g, a, m, acc_ok, mag_ok, hint, st.carry,
+            rate_hz=c.rate_hz, cap=c.cap, max_gap_s=c.max_gap_s, first_is_init=first_is_init, speed=speed,
+        )  # fmt: skip
+        self._kf.x = np.zeros(DIM_X)
+        self._kf.P = st.covariance.copy()
+        ctx = UpdateContext(self._kf, c, self._trust, st.nav, st.acc, st.magnetic)
+        # Row 0 is the block that was open before this call: its samples use the state as it was.
+        blocks = [_BlockRow.of(st.nav, st.covariance, st.last_outcome, innovations=False)]
+        for r in range(pre.row_sums.shape[0] - 1):
+            outcome = update_block(ctx, pre.row_sums[r], pre.row_prefix[r], False)
+            blocks.append(_BlockRow.of(ctx.nav, self._kf.P, outcome, innovations=True))
+            st.last_outcome = outcome
+        st.nav = ctx.nav
+        st.covariance = self._kf.P.copy()
         st.carry = carry
-        return self._sample_outputs(pre, rows, row_flags, acc_ok, mag_ok)
+        return self._sample_outputs(pre, blocks, acc_ok, mag_ok)
 
     def _sample_outputs(
-        self,
-        pre: pi.Preintegrated,
-        rows: FloatArray,
-        row_flags: np.ndarray,
-        acc_ok: np.ndarray,
-        mag_ok: np.ndarray,
+        self, pre: pi.Preintegrated, blocks: list[_BlockRow], acc_ok: np.ndarray, mag_ok: np.ndarray
     ) -> dict[str, Any]:
-        """The output fields (all but ``t``) of the processed samples (``acc_ok``, ``mag_ok``: theirs); ``rows``
-        holds the per-block values (columns ``_ROW_*``), ``row_flags`` the per-block flags."""
+        """The output fields (all but ``t``) of the processed samples: sample k of block r is the block-start
+        attitude integrated to k, ``q_k = Exp(−R_s A_k b) ⊗ q_s ⊗ P_k``, with the covariance grown to k."""
         c, r = self._coef, pre.row
-        per = rows[r]  # every block value gathered to its samples at once
-        qs, b = per[:, _ROW_Q], per[:, _ROW_B].copy()
-        # One rotation matrix per block, gathered (elementwise: the same numbers as one per sample).
-        if rows.shape[1] > _ROW_R.start:
-            rs = per[:, _ROW_R].reshape(-1, 3, 3)
-        else:
-            rs = pi.rotmat_v(np.ascontiguousarray(rows[:, _ROW_Q]))[r]
-        am = pre.cumsum[:, pi.A_MAT].reshape(-1, 3, 3)
-        # G = R_s A_k (fixed summation order: G_ij = (R_i0 A_0j + R_i1 A_1j) + R_i2 A_2j), δ = −G b
-        if r.shape[0] <= _GMAT_BROADCAST_MAX:  # one broadcast product (few samples) or nine written-out sums
-            t = rs[:, :, :, None] * am[:, None, :, :]  # t[k, i, l, j] = R_il A_lj
-            gmat = (t[:, :, 0] + t[:, :, 1]) + t[:, :, 2]
-        else:
-            gmat = np.empty_like(am)
-            for i in range(3):
-                for j in range(3):
-                    gmat[:, i, j] = rs[:, i, 0] * am[:, 0, j] + rs[:, i, 1] * am[:, 1, j] + rs[:, i, 2] * am[:, 2, j]
-        delta = -pi.matvec_v(gmat, b)
-        qk = pi.qmul_v(pi.qexp_v(delta), pi.qmul_v(qs, pre.prefix))
-        sq = qk * qk
-        qn = np.sqrt(((sq[:, 0] + sq[:, 1]) + sq[:, 2]) + sq[:, 3])
+        quat_s = np.array([b.quat for b in blocks])[r]
+        bias = np.array([b.gyro_bias for b in blocks])[r]
+        rot_s = unit_quat_to_matrix(quat_s)
+        a_k = pre.cumsum[:, pi.A_MAT].reshape(-1, 3, 3)
+        g_k = np.stack([sum(rot_s[:, i, l, None] * a_k[:, l, :] for l in range(3)) for i in range(3)], axis=1)
+        delta = -pi.matvec_v(g_k, bias)
+        qk = pi.qmul_v(pi.qexp_v(delta), pi.qmul_v(quat_s, pre.prefix))
+        qn = np.sqrt(qk[:, 0] * qk[:, 0] + qk[:, 1] * qk[:, 1] + qk[:, 2] * qk[:, 2] + qk[:, 3] * qk[:, 3])
         qk /= np.where(qk[:, 0] < 0.0, -qn, qn)[:, None]
         tau, gap = pre.cumsum[:, pi.DT], pre.cumsum[:, pi.GAP]
         grow_att = c.gyro_var * tau + c.scale_var * pre.cumsum[:, pi.W2DT] + c.gap_var_rate * gap * gap
-        grow_bias = c.bias_walk_var * (tau + gap)
-        cov = per[:, _ROW_P].copy()
+        cov = np.array([b.variances for b in blocks])[r]
         cov[:, :3] = np.minimum(cov[:, :3] + grow_att[:, None], math.pi**2)
-        cov[:, 3:] += grow_bias[:, None]
-        first_in_row = np.empty(r.shape, bool)
+        cov[:, 3:] += (c.bias_walk_var * (tau + gap))[:, None]
+        first_in_row = np.zeros(r.shape, bool)
         first_in_row[1:] = r[1:] != r[:-1]
         if r.size:
             first_in_row[0] = r[0] > 0
-        flags = row_flags[r]
-        innov = np.where(first_in_row[:, None], per[:, _ROW_INNOV], np.nan)
+        flags = np.array([b.flags for b in blocks], dtype=bool)[r]
+        innov = np.where(first_in_row[:, None], np.array([b.innovations for b in blocks])[r], np.nan)
         out = {
             "quat": qk,
-            "gyro_bias": b,
+            "gyro_bias": bias,
             "covariance_diag": cov,
             "mag_rejected": flags[:, 0] | ~mag_ok,
             "acc_rejected": flags[:, 1] | ~acc_ok,
@@ -406,16 +386,11 @@ class HeadingFilter:
             "mag_innovation": innov[:, 2].copy(),
             "mag_norm": innov[:, 3].copy(),
             "mag_dip": innov[:, 4].copy(),
+            "field_state": np.array([b.field_state for b in blocks], dtype=np.int8)[r],
+            "mag_offset": np.array([b.mag_offset for b in blocks])[r],
+            "field_direction": np.array([b.field_direction for b in blocks])[r],
         }
-        # Held values (the fields not in _NOT_HELD): copies of the last rows, numpy scalars (immutable) of the flags.
-        self._state.last_output = {
-            "quat": qk[-1].copy(),
-            "gyro_bias": b[-1].copy(),
-            "covariance_diag": cov[-1].copy(),
-            "mag_rejected": out["mag_rejected"][-1],
-            "acc_rejected": out["acc_rejected"][-1],
-            "at_rest": out["at_rest"][-1],
-        }
+        self._state.last_output = {k: out[k][-1].copy() for k in _HELD}
         return out
 
     def _fill_skipped(self, out: dict[str, FloatArray], idx: np.ndarray, prev_last: dict[str, Any] | None) -> None:
@@ -441,6 +416,46 @@ class HeadingFilter:
 _NOT_HELD = frozenset(
     {"t", "skipped", "updated", "time_gap", "acc_innovation", "mag_innovation", "mag_norm", "mag_dip"}
 )
+#: Outputs held over samples that could not be processed (NaN input, before initialisation).
+_HELD = tuple(k for k in FIELDS if k not in _NOT_HELD)
+
+
+@dataclass(frozen=True, slots=True)
+class _BlockRow:
+    """The per-block values the samples of a block are computed from."""
+
+    quat: FloatArray
+    gyro_bias: FloatArray
+    variances: FloatArray  # (N_REPORTED,)
+    flags: tuple[bool, bool, bool]  # mag_rejected, acc_rejected, at_rest
+    innovations: tuple[float, float, float, float, float]  # acc x, acc y, mag, |B|, dip
+    field_state: int
+    mag_offset: tuple[float, float, float]
+    field_direction: float
+
+    @classmethod
+    def of(cls, nav: NavState, covariance: FloatArray, outcome: BlockOutcome, *, innovations: bool) -> _BlockRow:
+        values = (*outcome.acc_innovation, outcome.mag_innovation, outcome.mag_norm, outcome.mag_dip)
+        return cls(
+            nav.quat.copy(),
+            nav.gyro_bias.copy(),
+            covariance.diagonal()[:N_REPORTED].copy(),
+            (outcome.mag_rejected, outcome.acc_rejected, outcome.at_rest),
+            values if innovations else (math.nan,) * 5,  # type: ignore[arg-type]
+            int(outcome.field_state),
+            outcome.mag_offset,
+            nav.field_direction,
+        )
+
+
+def _trust_settings(s: FusionSettings) -> TrustSettings:
+    return TrustSettings(
+        norm_gate=s.mag_norm_gate,
+        dip_gate=math.radians(s.mag_dip_gate_deg),
+        reference_tau=s.mag_reference_tau_s,
+        max_rejection=s.mag_max_rejection_s,
+        noise_var=math.radians(s.mag_noise_deg) ** 2,
+    )
 
 
 def estimate(

@@ -26,16 +26,11 @@ FIELDS: dict[str, tuple[tuple[int, ...], float | bool]] = {
     "mag_innovation": ((), math.nan),
     "mag_norm": ((), math.nan),
     "mag_dip": ((), math.nan),
+    "field_state": ((), 0),
+    "mag_offset": ((3,), 0.0),
+    "field_direction": ((), math.nan),
 }
 _BOOL = ("mag_rejected", "acc_rejected", "at_rest", "skipped", "time_gap", "updated")
-
-
-# _euler_deg's five quaternion expressions e = a + sign · b as gathered rows of products (the same products, sums
-# and roundings as written out): [w x + y z, x x + y y, w z + x y, y y + z z, w y − z x].
-_EU_I = np.array([0, 1, 0, 2, 0, 2, 2, 1, 3, 3])
-_EU_J = np.array([1, 1, 3, 2, 2, 3, 2, 2, 3, 1])
-_EU_SIGN = np.array([1.0, 1.0, 1.0, 1.0, -1.0])[:, None]
-_EU_GATHER_MAX = 256  # samples up to which the gathered form is faster
 
 
 def _euler_deg(q: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
@@ -44,21 +39,11 @@ def _euler_deg(q: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
     roll = atan2(2 (w x + y z), 1 − 2 (x² + y²)), pitch = asin(2 (w y − z x)), yaw = atan2(2 (w z + x y),
     1 − 2 (y² + z²)).
     """
-    if q.shape[0] > _EU_GATHER_MAX:  # many samples: written out (fewer temporaries, the same numbers)
-        w, x, y, z = q[:, 0], q[:, 1], q[:, 2], q[:, 3]
-        roll = np.degrees(np.arctan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y)))
-        pitch = np.degrees(np.arcsin(np.clip(2 * (w * y - z * x), -1.0, 1.0)))
-        yaw = np.degrees(np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))) % 360.0
-        return roll, pitch, np.where(yaw >= 360.0, 0.0, yaw)
-    qt = q.T
-    p = qt[_EU_I] * qt[_EU_J]  # (10, n)
-    e = p[5:] * _EU_SIGN
-    e += p[:5]  # a ± b as a + (±b): the same rounding
-    e *= 2.0
-    roll_yaw = np.degrees(np.arctan2(e[0::2][:2], 1.0 - e[1::2]))  # rows: roll, yaw
-    pitch = np.degrees(np.arcsin(np.minimum(np.maximum(e[4], -1.0), 1.0)))  # = np.clip (NaN passes through)
-    yaw = roll_yaw[1] % 360.0
-    return roll_yaw[0], pitch, np.where(yaw >= 360.0, 0.0, yaw)
+    w, x, y, z = q[:, 0], q[:, 1], q[:, 2], q[:, 3]
+    roll = np.degrees(np.arctan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y)))
+    pitch = np.degrees(np.arcsin(np.clip(2 * (w * y - z * x), -1.0, 1.0)))
+    yaw = np.degrees(np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))) % 360.0
+    return roll, pitch, np.where(yaw >= 360.0, 0.0, yaw)
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
@@ -82,6 +67,11 @@ class HeadingResult:
         mag_innovation: (N,) heading innovation, rad.
         mag_norm: (N,) mean |B| of the update block, field units.
         mag_dip: (N,) dip of the update block, rad.
+        field_state: (N,) int8, :class:`~headingkit.fusion.field_trust.FieldState` of the field at the last update
+            (0 unavailable, 1 trusted, 2 disturbed, 3 sensor-fixed disturbance, 4 degraded).
+        mag_offset: (N, 3) body-frame field offset of a sensor-fixed disturbance removed at the last update (zero
+            when none): what online recalibration may take over as a hard-iron step, field units.
+        field_direction: (N,) estimated local field direction β (east of the reference north), rad.
         final_state: the filter state after the last sample (set by ``estimate``).
     """
 
@@ -104,6 +94,9 @@ class HeadingResult:
     mag_innovation: FloatArray
     mag_norm: FloatArray
     mag_dip: FloatArray
+    field_state: np.ndarray
+    mag_offset: FloatArray
+    field_direction: FloatArray
     final_state: Any = None
     """The filter state after the last sample (``estimate`` sets it; pass it as ``state=`` to continue)."""
 
@@ -129,7 +122,12 @@ class HeadingResult:
         values = {}
         for f in fields(HeadingSample):
             v = getattr(self, f.name)[i]
-            values[f.name] = v.copy() if np.ndim(v) else (bool(v) if f.name in _BOOL else float(v))
+            if np.ndim(v):
+                values[f.name] = v.copy()
+            elif f.name in _BOOL:
+                values[f.name] = bool(v)
+            else:
+                values[f.name] = int(v) if f.name == "field_state" else float(v)
         return HeadingSample(**values)
 
     @staticmethod
@@ -168,3 +166,6 @@ class HeadingSample:
     mag_innovation: float
     mag_norm: float
     mag_dip: float
+    field_state: int
+    mag_offset: FloatArray
+    field_direction: float

@@ -45,8 +45,6 @@ class FusionSettings:
         acc_chi2_gate: χ² (2 dof) gate of the inclination innovation against the tilt covariance plus
             ``acc_gate_deg``² (the innovation a steady, unaccelerated vehicle shows). Default 9.
         acc_gate_deg: the innovation scale of the gate, deg. Default 1.
-        acc_gate_block: also gate on the innovation of the current block alone (before the low-pass), so the
-            onset of a sustained acceleration is caught (helps road vehicles, hurts handheld motion). Default False.
         acc_chi2_timeout_s: after this long of continuous χ² rejection the tilt uncertainty is widened to the
             innovation and the accelerometer accepted again, s. Default 60.
         acc_speed_noise_deg: ``acc_noise_deg`` for blocks whose vehicle acceleration is removed with a known
@@ -60,18 +58,22 @@ class FusionSettings:
         acc_bias_x_mps2, acc_bias_y_mps2: its initial value (body x forward, y right), m/s², e.g. what an earlier
             drive of the same vehicle learned (``HeadingFilter.state.acc_bias``): before the first turn a bias
             cannot be told from a tilt, so a known one shortens that phase. Default 0.
-    Magnetometer (heading-only) update
-        mag_noise_deg: 1σ heading noise of one averaged update, deg. Default 3.
-        mag_norm_gate: reject when |B| departs from the reference by more than this fraction. Default 0.12.
-        mag_dip_gate_deg: reject when the dip departs from the reference by more than this, deg. Default 8.
-        mag_soft_scale: a norm or dip deviation of this fraction of its gate doubles the update's σ. Default 0.5.
+    Magnetometer (heading-only) update and the disturbance model (:mod:`headingkit.fusion.field_trust`)
+        mag_noise_deg: 1σ heading noise of one averaged update, deg. Default 8 (chosen by leave-one-out
+            cross-validation on the ten BROAD development trials; VQF's magnetometer time constant is as slow).
+        mag_direction_sigma_deg: 1σ of the local field direction β (how far the field the sensor sees may point
+            from the reference north: nearby steel, residual calibration error), deg. Bounds how well the
+            magnetometer alone can know the heading, and so keeps the heading σ honest. Default 1.5.
+        mag_direction_tau_s: correlation time of β, s. Default 30.
+        mag_norm_gate: floor of the |B| gate, as a fraction of the reference (the gate is the larger of this and 4σ
+            of the trusted scatter). Default 0.12.
+        mag_dip_gate_deg: floor of the dip gate, deg (likewise). Default 8.
         mag_chi2_gate: χ² (1 dof) innovation gate of the heading update. Default 16.
-        mag_chi2_timeout_s: after this long of continuous χ² rejection of a field consistent in |B| and dip, the
-            heading uncertainty is widened to the innovation and the field accepted again, s. Default 60.
-        mag_reference_tau_s: time constant with which the reference |B| and dip follow accepted fields, s.
+        mag_window_s: window of the sensor-fixed / new-reference fit ``w = c + R̄ d``, s. Default 3.
+        mag_max_rejection_s: after this long without a usable field it is used again with inflated noise (and a
+            consistent field the χ² gate keeps refusing re-acquires the heading), s. Default 60.
+        mag_reference_tau_s: time constant with which the reference |B| and dip follow trusted fields, s.
             Default 60.
-        mag_new_field_s: a field that stays self-consistent but disagrees with the reference for this long becomes
-            the new reference, s (0 disables). Default 60.
         mag_range: magnetometer range (raw units); a sample with any |component| ≥ 0.999·range is saturated and
             unused. Default inf (unknown).
         mag_min_norm: a field with a smaller magnitude (calibrated units) is treated as a dead sensor. Default 1e-3.
@@ -112,7 +114,6 @@ class FusionSettings:
     manoeuvre_rate_dps: float = 2000.0
     acc_chi2_gate: float = 9.0
     acc_gate_deg: float = 1.0
-    acc_gate_block: bool = False
     acc_chi2_timeout_s: float = 60.0
     acc_speed_noise_deg: float = 1.0
     acc_speed_lowpass_s: float = 0.5
@@ -120,14 +121,15 @@ class FusionSettings:
     acc_bias_walk_mps2: float = 0.0005
     acc_bias_x_mps2: float = 0.0
     acc_bias_y_mps2: float = 0.0
-    mag_noise_deg: float = 3.0
+    mag_noise_deg: float = 8.0
+    mag_direction_sigma_deg: float = 1.5
+    mag_direction_tau_s: float = 30.0
     mag_norm_gate: float = 0.12
     mag_dip_gate_deg: float = 8.0
-    mag_soft_scale: float = 0.5
     mag_chi2_gate: float = 16.0
-    mag_chi2_timeout_s: float = 60.0
+    mag_window_s: float = 3.0
+    mag_max_rejection_s: float = 60.0
     mag_reference_tau_s: float = 60.0
-    mag_new_field_s: float = 60.0
     mag_range: float = math.inf
     mag_min_norm: float = 1e-3
     rest_gyro_dps: float = 0.3
@@ -163,9 +165,11 @@ class FusionSettings:
             "mag_noise_deg": (0.0, 90.0, True),
             "mag_norm_gate": (0.0, 10.0, True),
             "mag_dip_gate_deg": (0.0, 180.0, True),
-            "mag_soft_scale": (0.0, 10.0, True),
+            "mag_direction_sigma_deg": (0.0, 90.0, True),
+            "mag_direction_tau_s": (0.0, math.inf, True),
             "mag_chi2_gate": (0.0, math.inf, True),
-            "mag_chi2_timeout_s": (0.0, math.inf, False),
+            "mag_window_s": (0.0, 600.0, True),
+            "mag_max_rejection_s": (0.0, math.inf, False),
             "acc_chi2_timeout_s": (0.0, math.inf, False),
             "acc_speed_noise_deg": (0.0, 90.0, True),
             "acc_speed_lowpass_s": (0.0, 600.0, False),
@@ -175,7 +179,6 @@ class FusionSettings:
             "acc_bias_y_mps2": (-10.0, 10.0, False),
             "rest_speed_mps": (0.0, 100.0, True),
             "mag_reference_tau_s": (0.0, math.inf, True),
-            "mag_new_field_s": (0.0, math.inf, False),
             "mag_range": (0.0, math.inf, True),
             "mag_min_norm": (0.0, math.inf, False),
             "rest_gyro_dps": (0.0, 100.0, True),

@@ -17,7 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from headingkit.conventions import FloatArray, unit_quat_to_matrix
+from headingkit.conventions import FloatArray, quat_from_rotvec, quat_multiply, unit_quat_to_matrix
 
 # Columns of the per-sample feature matrix that is summed over a block.
 ACC_LOCAL = slice(0, 3)  # R(P_k) a_k, accelerometer in the block-start frame, m/s²
@@ -37,149 +37,46 @@ N_FEATURES = 46
 IDENTITY = np.array([1.0, 0.0, 0.0, 0.0])
 
 
-# qmul_v as 16 signed products summed left to right in the order of the written formula (row c of the output
-# quaternion = Σ_t _QM_SIGN[c, t] · p[_QM_P[c, t]] · q[_QM_Q[c, t]]): the same roundings, fewer numpy calls.
-_QM_P = np.array([[0, 1, 2, 3]] * 4)
-_QM_Q = np.array([[0, 1, 2, 3], [1, 0, 3, 2], [2, 3, 0, 1], [3, 2, 1, 0]])
-_QM_SIGN = np.array([[1.0, -1.0, -1.0, -1.0], [1.0, 1.0, 1.0, -1.0], [1.0, -1.0, 1.0, 1.0], [1.0, 1.0, -1.0, 1.0]])
-_QM_SMALL = 128  # below this many quaternions the gathered form is faster (fewer calls), above it the plain one
-
-
 def qmul_v(p: FloatArray, q: FloatArray) -> FloatArray:
-    """Elementwise Hamilton product of (n, 4) arrays (bit-identical whichever of the two forms runs)."""
-    if p.ndim == 2 and p.shape == q.shape and p.shape[0] <= _QM_SMALL:
-        t = p[:, _QM_P] * q[:, _QM_Q]
-        t *= _QM_SIGN
-        return ((t[..., 0] + t[..., 1]) + t[..., 2]) + t[..., 3]  # type: ignore[no-any-return]
-    pw, px, py, pz = p[..., 0], p[..., 1], p[..., 2], p[..., 3]
-    qw, qx, qy, qz = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
-    out = np.empty(np.broadcast_shapes(p.shape, q.shape))
-    out[..., 0] = pw * qw - px * qx - py * qy - pz * qz
-    out[..., 1] = pw * qx + px * qw + py * qz - pz * qy
-    out[..., 2] = pw * qy - px * qz + py * qw + pz * qx
-    out[..., 3] = pw * qz + px * qy - py * qx + pz * qw
-    return out
+    """Elementwise Hamilton product ``p ⊗ q`` of (..., 4) arrays (w-first)."""
+    return quat_multiply(p, q)
 
 
 def qexp_v(v: FloatArray) -> FloatArray:
-    """Quaternions (n, 4) of rotation vectors (n, 3), rad; series near zero."""
-    angle = norm3_v(v)
-    small = angle < 1e-8
-    out = np.empty((v.shape[0], 4))
-    if small.any():
-        safe = np.where(small, 1.0, angle)
-        k = np.where(small, 0.5 - angle * angle / 48.0, np.sin(0.5 * safe) / safe)
-        out[:, 0] = np.where(small, 1.0 - angle * angle / 8.0, np.cos(0.5 * safe))
-    else:  # the same numbers without the series branch (np.where would pick the right-hand side everywhere)
-        half = 0.5 * angle
-        k = np.sin(half) / angle
-        out[:, 0] = np.cos(half)
-    np.multiply(v, k[:, None], out=out[:, 1:])
-    return out
-
-
-# rotmat_v as gathered products: entry e of the row-major matrix is ``2 (q_a q_b ± q_c q_d)`` (``1 −`` that on the
-# diagonal), the same products, sums and roundings as conventions.unit_quat_to_matrix in fewer numpy calls.
-_RM_I = np.array([2, 1, 1, 1, 1, 2, 1, 2, 1, 3, 0, 0, 0, 3, 0, 0, 0, 2])
-_RM_J = np.array([2, 2, 3, 2, 1, 3, 3, 3, 1, 3, 3, 2, 3, 3, 1, 2, 1, 2])
-_RM_SIGN = np.array([1.0, -1.0, 1.0, 1.0, 1.0, -1.0, -1.0, 1.0, 1.0])
-_RM_DIAG = np.array([0, 4, 8])
-
-
-# Up to this many rows the gathered forms (fewer numpy calls) are faster; above it the written-out ones (fewer
-# temporaries). Both give the same numbers.
-GATHER_MAX = 256
+    """Quaternions (n, 4) of rotation vectors (n, 3), rad (series near zero)."""
+    return quat_from_rotvec(v)
 
 
 def rotmat_v(q: FloatArray) -> FloatArray:
-    """Rotation matrices (n, 3, 3) of unit quaternions (n, 4) (bit-identical to ``unit_quat_to_matrix``)."""
-    if q.shape[0] > GATHER_MAX:
-        return unit_quat_to_matrix(q)
-    p = q[:, _RM_I] * q[:, _RM_J]
-    u = p[:, 9:] * _RM_SIGN
-    u += p[:, :9]  # a ± b as a + (±b): the same rounding
-    u *= 2.0
-    u[:, _RM_DIAG] = 1.0 - u[:, _RM_DIAG]
-    return u.reshape(-1, 3, 3)
+    """Rotation matrices (n, 3, 3) of unit quaternions (n, 4), body → world."""
+    return unit_quat_to_matrix(q)
 
 
 def matvec_v(r: FloatArray, v: FloatArray) -> FloatArray:
-    """``r @ v`` for (n, 3, 3) and (n, 3), summed in a fixed order."""
-    if r.shape[0] > GATHER_MAX:
-        return np.stack([r[:, i, 0] * v[:, 0] + r[:, i, 1] * v[:, 1] + r[:, i, 2] * v[:, 2] for i in range(3)], axis=1)
-    t = r * v[:, None, :]
-    return (t[..., 0] + t[..., 1]) + t[..., 2]  # type: ignore[no-any-return]
+    """``r_k @ v_k`` for (n, 3, 3) and (n, 3), summed in a fixed order (the same numbers for any n)."""
+    return np.stack([r[:, i, 0] * v[:, 0] + r[:, i, 1] * v[:, 1] + r[:, i, 2] * v[:, 2] for i in range(3)], axis=1)
 
 
 def norm3_v(v: FloatArray) -> FloatArray:
     """Euclidean norms of (n, 3) vectors, summed in a fixed order."""
-    sq = v * v
-    return np.sqrt((sq[:, 0] + sq[:, 1]) + sq[:, 2])  # type: ignore[no-any-return]
+    return np.sqrt(v[:, 0] * v[:, 0] + v[:, 1] * v[:, 1] + v[:, 2] * v[:, 2])  # type: ignore[no-any-return]
 
 
-# The two forms of the prefix chain give the same numbers (the same products and sums per sample); the scalar one
-# (one Python product per sample) is cheaper than the grid (one numpy product per block slot) for few samples.
-_CHAIN_SCALAR_PER_SLOT = 10
-_STACKED_MAX = 256  # up to this many samples the feature norms and rotations are done stacked (fewer numpy calls)
-
-
-def _chain_grid(
+def chain_prefixes(
     increments: FloatArray, row: np.ndarray, pos: np.ndarray, n_rows: int, width: int, carried: FloatArray
 ) -> tuple[FloatArray, FloatArray]:
-    """Prefixes ``P_k`` (n, 4) and each row's last prefix (n_rows, 4): a (row, slot) grid chained slot by slot,
-    padding slots are exact identities.
+    """Prefix quaternions ``P_k = P_{k−1} ⊗ Q_k`` within each block (n, 4), and each block's last prefix.
 
-    Each step is :func:`qmul_v`'s gathered form ``P_m,c = Σ_t P_m−1,t · s_ct Q_m,π(c,t)`` (summed left to right)
-    with the increments' side ``s_ct Q_m,π(c,t)`` gathered and signed once for the whole grid: the sign is ±1, so
-    ``P (s Q)`` is exactly ``(P Q) s`` (increments and carried prefix are finite). The grid is laid out slot-major
-    with the term index ``t`` outermost, so a step is one product and three sums over contiguous buffers.
+    The samples are laid out on a (block, slot) grid, padding slots are identities (exact), slot 0 of block 0
+    holds the prefix carried from the previous call; the chain then advances one slot at a time for all blocks
+    at once, so every product happens in sample order whatever the call boundaries were.
     """
-    grid_q = np.tile(IDENTITY, (n_rows, width, 1))
-    grid_q[0, 0] = carried
-    grid_q[row, pos] = increments
-    signed = grid_q[..., _QM_Q] * _QM_SIGN  # (n_rows, width, 4 [c], 4 [t])
-    signed = np.ascontiguousarray(signed.transpose(1, 3, 0, 2))  # (width, 4 [t], n_rows, 4 [c])
-    chain = np.empty((width, n_rows, 4))
-    chain[0] = grid_q[:, 0]
-    terms = np.empty((4, n_rows, 4))  # terms[t, r, c] = P_r,t · s_ct Q_r,π(c,t)
+    grid = np.tile(IDENTITY, (n_rows, width, 1))
+    grid[0, 0] = carried
+    grid[row, pos] = increments
     for m in range(1, width):
-        np.multiply(chain[m - 1].T[:, :, None], signed[m], out=terms)
-        out = chain[m]
-        np.add(terms[0], terms[1], out=out)
-        out += terms[2]
-        out += terms[3]
-    by_row = chain.transpose(1, 0, 2)
-    return by_row[row, pos], by_row[:, -1].copy()
-
-
-def _chain_scalar(
-    increments: FloatArray, row: np.ndarray, n_rows: int, carried: FloatArray
-) -> tuple[FloatArray, FloatArray]:
-    """:func:`_chain_grid` sample by sample on Python floats (the grid's products with padding identities are
-    exact, so skipping them changes nothing)."""
-    n = increments.shape[0]
-    out: list[float] = []
-    extend = out.extend
-    ends: list[float] = carried.tolist()  # row-end prefixes, flat
-    pw, px, py, pz = ends
-    current = 0
-    flat = iter(increments.ravel().tolist())
-    for r_k, qw, qx, qy, qz in zip(row.tolist(), flat, flat, flat, flat, strict=True):
-        if r_k != current:
-            ends[-4:] = (pw, px, py, pz)
-            ends += (1.0, 0.0, 0.0, 0.0)
-            current = r_k
-            pw, px, py, pz = 1.0, 0.0, 0.0, 0.0
-        pw, px, py, pz = (
-            pw * qw - px * qx - py * qy - pz * qz,
-            pw * qx + px * qw + py * qz - pz * qy,
-            pw * qy - px * qz + py * qw + pz * qx,
-            pw * qz + px * qy - py * qx + pz * qw,
-        )
-        extend((pw, px, py, pz))
-    ends[-4:] = (pw, px, py, pz)
-    prefix = np.fromiter(out, float, 4 * n).reshape(n, 4)
-    return prefix, np.fromiter(ends, float, 4 * n_rows).reshape(n_rows, 4)
+        grid[:, m] = quat_multiply(grid[:, m - 1], grid[:, m])
+    return grid[row, pos], grid[:, -1].copy()
 
 
 @dataclass(slots=True)
@@ -271,10 +168,7 @@ def preintegrate(
 
     # Prefix quaternions, chained strictly in sample order.
     increments = qexp_v(gyr * dt_used[:, None])
-    if n < _CHAIN_SCALAR_PER_SLOT * width:
-        prefix, row_prefix = _chain_scalar(increments, row, n_rows, carry.prefix)
-    else:
-        prefix, row_prefix = _chain_grid(increments, row, pos, n_rows, width, carry.prefix)
+    prefix, row_prefix = chain_prefixes(increments, row, pos, n_rows, width, carry.prefix)
     r = rotmat_v(prefix)
 
     x = np.zeros((n, N_FEATURES))
@@ -293,27 +187,12 @@ def preintegrate(
         x[:, FWD_ROT] = r[:, :, 0] * known[:, None]
     a = acc if acc_all else np.where(acc_ok[:, None], acc, 0.0)  # compensated
     m_ = mag if mag_all else np.where(mag_ok[:, None], mag, 0.0)
-    if n <= _STACKED_MAX:
-        # Few samples: the four vectors whose norms are needed in one array, one product and two sums for all (the
-        # same sums in the same order as norm3_v), and a and m rotated into the block-start frame in one product.
-        vecs = np.empty((4, n, 3))
-        vecs[0], vecs[1], vecs[2], vecs[3] = a, m_, raw, gyr
-        sq = vecs * vecs
-        sq2 = (sq[..., 0] + sq[..., 1]) + sq[..., 2]  # |a|², |m|², |raw|², |ω|²
-        a_norm, m_norm, raw_norm = np.sqrt(sq2[:3])
-        w2 = sq2[3]
-        tr = r * vecs[:2, :, None, :]  # tr[s, k, i, j] = R_k,ij v_s,k,j
-        a_local, m_local = (tr[..., 0] + tr[..., 1]) + tr[..., 2]  # = matvec_v(r, a), matvec_v(r, m_)
-        x[:, ACC_LOCAL] = a_local
-        x[:, MAG_LOCAL] = m_local
-        x[:, MAG_NORM] = m_norm
-    else:  # many samples: fewer temporaries
-        a_norm = norm3_v(a)
-        w2 = gyr[:, 0] * gyr[:, 0] + gyr[:, 1] * gyr[:, 1] + gyr[:, 2] * gyr[:, 2]
-        x[:, ACC_LOCAL] = matvec_v(r, a)
-        raw_norm = norm3_v(raw)
-        x[:, MAG_LOCAL] = matvec_v(r, m_)
-        x[:, MAG_NORM] = norm3_v(m_)
+    a_norm = norm3_v(a)
+    raw_norm = norm3_v(raw)
+    w2 = gyr[:, 0] * gyr[:, 0] + gyr[:, 1] * gyr[:, 1] + gyr[:, 2] * gyr[:, 2]
+    x[:, ACC_LOCAL] = matvec_v(r, a)
+    x[:, MAG_LOCAL] = matvec_v(r, m_)
+    x[:, MAG_NORM] = norm3_v(m_)
     x[:, ACC_BODY] = raw
     x[:, ACC_NORM] = a_norm
     x[:, ACC_NORM2] = raw_norm * raw_norm
@@ -331,8 +210,8 @@ def preintegrate(
     grid_x = np.zeros((n_rows, width, N_FEATURES))
     grid_x[0, 0] = carry.sums
     grid_x[row, pos] = x
-    # Cumulative sums along each block, slot by slot in sample order (what cumsum(axis=1) does, as one contiguous
-    # add per slot instead of numpy's short strided accumulations: the same additions in the same order).
+    # Cumulative sums along each block, slot by slot in sample order (the same additions whatever the call
+    # boundaries: slot 0 of block 0 holds the sums carried from the previous call).
     prev = grid_x[:, 0]
     for m in range(1, width):
         cur = grid_x[:, m]
