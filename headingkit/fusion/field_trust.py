@@ -101,6 +101,33 @@ class OffsetFit:
 
 
 @dataclass(slots=True)
+class DelayFit:
+    """The magnetometer's delay behind the gyro, learned by least squares over trusted blocks.
+
+    The field turns in the body as ``ṁ = −ω × m``, so a field that lags by τ reads ``m(t − τ) ≈ m + τ ω × m``: in
+    the world frame each block's mean field carries ``τ u`` with ``u = R_s · mean_k R(P_k)(ω_k × m_k)``. Against
+    the field the reference predicts, ``e = w − w_ref``,
+
+        τ̂ = ∑ u·e / (∑ u·u + σ_e² / σ_τ²)
+
+    with exponentially forgotten sums (time constant ``mag_reference_tau_s``) and a prior ``τ = 0 ± 20 ms``
+    (``σ_e`` = 2 % of |B| per block): a sensor that does not turn learns nothing.
+    """
+
+    uu: float = 0.0
+    ue: float = 0.0
+    value: float = 0.0  # s
+
+    def learn(self, turn: FloatArray, error: FloatArray, alpha: float, field_strength: float, limit: float) -> None:
+        forget = 1.0 - alpha
+        self.uu = forget * self.uu + float(turn @ turn)
+        self.ue = forget * self.ue + float(turn @ error)
+        sigma_error, sigma_delay = 0.02 * field_strength, 0.02  # field units per block; s
+        prior = (sigma_error / sigma_delay) ** 2
+        self.value = min(max(self.ue / (self.uu + prior), 0.0), limit)
+
+
+@dataclass(slots=True)
 class FieldMemory:
     """What the disturbance model remembers between blocks."""
 
@@ -115,6 +142,7 @@ class FieldMemory:
     reacquire: bool = False  # a new calibration: the next usable field sets the heading whatever its innovation
     worlds: list[FloatArray] = field(default_factory=list)  # the window: w_j
     rotations: list[FloatArray] = field(default_factory=list)  # R̄_j
+    delay: DelayFit = field(default_factory=DelayFit)
 
     def copy(self) -> FieldMemory:
         return FieldMemory(
@@ -129,6 +157,7 @@ class FieldMemory:
             self.reacquire,
             list(self.worlds),
             list(self.rotations),
+            DelayFit(self.delay.uu, self.delay.ue, self.delay.value),
         )
 
     def remember(self, obs: FieldObservation) -> None:
@@ -151,6 +180,7 @@ class TrustSettings:
     reference_tau: float  # s
     max_rejection: float  # s
     noise_var: float  # rad², the heading noise of one block (to scale the degraded noise)
+    max_delay: float  # s, the learned delay's limit (0: not learned)
 
 
 def dip_of(world: FloatArray) -> float:

@@ -455,6 +455,7 @@ def _trust_settings(s: FusionSettings) -> TrustSettings:
         reference_tau=s.mag_reference_tau_s,
         max_rejection=s.mag_max_rejection_s,
         noise_var=math.radians(s.mag_noise_deg) ** 2,
+        max_delay=s.mag_max_delay_s,
     )
 
 

@@ -32,7 +32,8 @@ A_MAT = slice(23, 32)  # ∑ R(P_k) dt_k, row-major 3×3, s
 SPEED_ROT = slice(32, 41)  # ∑ v_k R(P_k) over valid accelerometer samples (bias term of the speed compensation)
 SPEED_SUM, SPEED_N = 41, 42  # ∑ v_k, count (valid accelerometer samples with a known speed)
 FWD_ROT = slice(43, 46)  # ∑ R(P_k) e_x: the forward axis in the block-start frame (longitudinal acceleration)
-N_FEATURES = 46
+MAG_TURN = slice(46, 49)  # R(P_k) (ω_k × m_k): how the field turns in the body, block-start frame (delay model)
+N_FEATURES = 49
 
 IDENTITY = np.array([1.0, 0.0, 0.0, 0.0])
 
@@ -201,6 +202,7 @@ def preintegrate(
     x[:, GYR_NORM2] = w2
     x[:, GYR_N] = 1.0
     x[:, MAG_N] = mag_ok
+    x[:, MAG_TURN] = matvec_v(r, np.cross(gyr, m_))
     x[:, MAG_HINT] = hint
     x[:, DT] = dt_used
     x[:, GAP] = np.where(gap, dt, 0.0) if not_used.any() else 0.0

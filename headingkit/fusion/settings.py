@@ -33,7 +33,7 @@ class FusionSettings:
         gyro_bias_walk_dps: bias random walk, deg/s/√s. Default 0.0005.
         gyro_bias_sigma_dps: initial gyro bias uncertainty (1σ), deg/s. Default 0.5.
     Accelerometer (inclination) update
-        acc_noise_deg: 1σ inclination noise of one update, deg. Default 2.5.
+        acc_noise_deg: 1σ inclination noise of one update, deg. Default 4 (leave-one-out on BROAD).
         acc_rest_noise_deg: the same while at rest (no linear acceleration), deg. Default 0.5.
         acc_lowpass_s: time constant of the world-frame low-pass of the specific force the inclination update
             uses (linear accelerations of a bounded velocity average out), s; 0 uses each block alone. Default 3.
@@ -42,9 +42,8 @@ class FusionSettings:
             gate), m/s². Default 1.
         manoeuvre_rate_dps: reject the accelerometer while the bias-corrected rate exceeds this, deg/s.
             Default 2000 (off for handheld data; a road vehicle may use ~60).
-        acc_chi2_gate: χ² (2 dof) gate of the inclination innovation against the tilt covariance plus
-            ``acc_gate_deg``² (the innovation a steady, unaccelerated vehicle shows). Default 9.
-        acc_gate_deg: the innovation scale of the gate, deg. Default 1.
+        acc_chi2_gate: χ² (2 dof) gate of the inclination innovation against its covariance ``H P Hᵀ + R``.
+            Default 9.
         acc_chi2_timeout_s: after this long of continuous χ² rejection the tilt uncertainty is widened to the
             innovation and the accelerometer accepted again, s. Default 60.
         acc_speed_noise_deg: ``acc_noise_deg`` for blocks whose vehicle acceleration is removed with a known
@@ -63,7 +62,7 @@ class FusionSettings:
             cross-validation on the ten BROAD development trials; VQF's magnetometer time constant is as slow).
         mag_direction_sigma_deg: 1σ of the local field direction β (how far the field the sensor sees may point
             from the reference north: nearby steel, residual calibration error), deg. Bounds how well the
-            magnetometer alone can know the heading, and so keeps the heading σ honest. Default 1.5.
+            magnetometer alone can know the heading, and so keeps the heading σ honest. Default 0.7.
         mag_direction_tau_s: correlation time of β, s. Default 30.
         mag_norm_gate: floor of the |B| gate, as a fraction of the reference (the gate is the larger of this and 4σ
             of the trusted scatter). Default 0.12.
@@ -74,6 +73,9 @@ class FusionSettings:
             consistent field the χ² gate keeps refusing re-acquires the heading), s. Default 60.
         mag_reference_tau_s: time constant with which the reference |B| and dip follow trusted fields, s.
             Default 60.
+        mag_max_delay_s: the magnetometer's delay behind the gyro is learned online (the field turns in the body
+            as ``ṁ = −ω × m``, so a delay τ leaves ``τ ω × m`` in every field; it is fitted over trusted blocks)
+            and limited to [0, this], s. 0 disables the learning. Default 0.05.
         mag_range: magnetometer range (raw units); a sample with any |component| ≥ 0.999·range is saturated and
             unused. Default inf (unknown).
         mag_min_norm: a field with a smaller magnitude (calibrated units) is treated as a dead sensor. Default 1e-3.
@@ -106,14 +108,13 @@ class FusionSettings:
     gyro_scale_uncertainty: float = 0.003
     gyro_bias_walk_dps: float = 0.0005
     gyro_bias_sigma_dps: float = 0.5
-    acc_noise_deg: float = 2.5
+    acc_noise_deg: float = 4.0
     acc_rest_noise_deg: float = 0.5
     acc_lowpass_s: float = 3.0
     acc_norm_gate_mps2: float = 3.0
     acc_norm_scale_mps2: float = 1.0
     manoeuvre_rate_dps: float = 2000.0
     acc_chi2_gate: float = 9.0
-    acc_gate_deg: float = 1.0
     acc_chi2_timeout_s: float = 60.0
     acc_speed_noise_deg: float = 1.0
     acc_speed_lowpass_s: float = 0.5
@@ -122,7 +123,7 @@ class FusionSettings:
     acc_bias_x_mps2: float = 0.0
     acc_bias_y_mps2: float = 0.0
     mag_noise_deg: float = 8.0
-    mag_direction_sigma_deg: float = 1.5
+    mag_direction_sigma_deg: float = 0.7
     mag_direction_tau_s: float = 30.0
     mag_norm_gate: float = 0.12
     mag_dip_gate_deg: float = 8.0
@@ -130,6 +131,7 @@ class FusionSettings:
     mag_window_s: float = 3.0
     mag_max_rejection_s: float = 60.0
     mag_reference_tau_s: float = 60.0
+    mag_max_delay_s: float = 0.05
     mag_range: float = math.inf
     mag_min_norm: float = 1e-3
     rest_gyro_dps: float = 0.3
@@ -161,7 +163,6 @@ class FusionSettings:
             "acc_norm_scale_mps2": (0.0, 100.0, True),
             "manoeuvre_rate_dps": (0.0, math.inf, True),
             "acc_chi2_gate": (0.0, math.inf, True),
-            "acc_gate_deg": (0.0, 90.0, True),
             "mag_noise_deg": (0.0, 90.0, True),
             "mag_norm_gate": (0.0, 10.0, True),
             "mag_dip_gate_deg": (0.0, 180.0, True),
@@ -170,6 +171,7 @@ class FusionSettings:
             "mag_chi2_gate": (0.0, math.inf, True),
             "mag_window_s": (0.0, 600.0, True),
             "mag_max_rejection_s": (0.0, math.inf, False),
+            "mag_max_delay_s": (0.0, 1.0, False),
             "acc_chi2_timeout_s": (0.0, math.inf, False),
             "acc_speed_noise_deg": (0.0, 90.0, True),
             "acc_speed_lowpass_s": (0.0, 600.0, False),

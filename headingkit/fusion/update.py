@@ -32,7 +32,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from headingkit.conventions import STANDARD_GRAVITY, FloatArray, quat_from_rotvec, quat_multiply, unit_quat_to_matrix
+from headingkit.conventions import (
+    STANDARD_GRAVITY,
+    FloatArray,
+    field_ned,
+    quat_from_rotvec,
+    quat_multiply,
+    unit_quat_to_matrix,
+)
 from headingkit.fusion import ekf
 from headingkit.fusion import preintegration as pi
 from headingkit.fusion.ekf import ErrorStateEKF
@@ -65,7 +72,6 @@ class Coefficients:
     acc_scale: float  # m/s²
     manoeuvre: float  # rad/s
     acc_chi2: float
-    acc_gate_var: float  # rad²
     acc_chi2_timeout: float  # s
     acc_bias_var: float  # (m/s²)², initial accelerometer bias variance (0: not estimated)
     acc_bias_walk_var: float  # (m/s²)²/s
@@ -99,7 +105,6 @@ class Coefficients:
             acc_scale=s.acc_norm_scale_mps2,
             manoeuvre=r(s.manoeuvre_rate_dps),
             acc_chi2=s.acc_chi2_gate,
-            acc_gate_var=r(s.acc_gate_deg) ** 2,
             acc_chi2_timeout=s.acc_chi2_timeout_s,
             acc_bias_var=s.acc_bias_sigma_mps2**2,
             acc_bias_walk_var=s.acc_bias_walk_mps2**2,
@@ -287,12 +292,9 @@ def accelerometer_update(ctx: UpdateContext, prop: Propagation, at_rest: bool) -
                 if compensated and c.acc_bias_var > 0.0:
                     h[0, ekf.ACC_BIAS] = -lp_jac[1] / fn
                     h[1, ekf.ACC_BIAS] = lp_jac[0] / fn
-                if _accept_inclination(ctx, h, np.array(innovation), prop.duration):
-                    # The linear acceleration the low-pass has not averaged out yet is at most what this block
-                    # shows beyond it: |f − f̄| / g (rad) adds to the noise.
-                    residual = float(np.linalg.norm(force - lp_force)) / STANDARD_GRAVITY
-                    base = c.acc_rest_var if at_rest else (c.acc_speed_var if compensated else c.acc_var)
-                    variance = base * (1.0 + (deviation / c.acc_scale) ** 2) + residual**2
+                base = c.acc_rest_var if at_rest else (c.acc_speed_var if compensated else c.acc_var)
+                variance = base * (1.0 + (deviation / c.acc_scale) ** 2)
+                if _accept_inclination(ctx, h, np.array(innovation), variance, prop.duration):
                     rejected = False
                     rows.append(h)
                     innovations += innovation
@@ -355,11 +357,13 @@ def _lowpass(
     return mem.force, mem.jacobian
 
 
-def _accept_inclination(ctx: UpdateContext, h: FloatArray, innovation: FloatArray, duration: float) -> bool:
-    """χ² gate of the inclination innovation against the tilt covariance plus ``acc_gate_deg``²; after
+def _accept_inclination(
+    ctx: UpdateContext, h: FloatArray, innovation: FloatArray, variance: float, duration: float
+) -> bool:
+    """χ² gate (2 dof) of the inclination innovation against its covariance ``H P Hᵀ + R``; after
     ``acc_chi2_timeout_s`` of rejection the tilt itself is the suspect: its variance is widened and it is used."""
     c, mem, kf = ctx.coef, ctx.acc, ctx.kf
-    s = kf.innovation_covariance(h, c.acc_gate_var * np.eye(2))
+    s = kf.innovation_covariance(h, variance * np.eye(2))
     chi2 = float(innovation @ np.linalg.solve(s, innovation))
     if chi2 <= c.acc_chi2:
         mem.chi2_time = 0.0
@@ -390,7 +394,10 @@ def magnetometer_update(ctx: UpdateContext, prop: Propagation, force_mag_rejecte
     if n_m <= 0.0:
         ctx.trust.learn(mem, _UNAVAILABLE, prop.duration, math.nan, np.zeros(3))
         return _MagResult()
-    world = prop.rotation @ (sums[pi.MAG_LOCAL] / n_m)
+    # The field with the learned delay removed (field_trust.DelayFit): w = w_measured − τ̂ u.
+    turn = prop.rotation @ (sums[pi.MAG_TURN] / n_m)
+    measured = prop.rotation @ (sums[pi.MAG_LOCAL] / n_m)
+    world = measured - mem.delay.value * turn
     norm = float(sums[pi.MAG_NORM]) / n_m
     dip = math.atan2(float(world[2]), math.hypot(float(world[0]), float(world[1])))
     if force_mag_rejected or float(sums[pi.MAG_HINT]) > 0.0:
@@ -401,6 +408,10 @@ def magnetometer_update(ctx: UpdateContext, prop: Propagation, force_mag_rejecte
     if not used and decision.state != FieldState.DISTURBED:
         decision = _DISTURBED
     ctx.trust.learn(mem, decision, prop.duration, norm, world)
+    if decision.state == FieldState.TRUSTED and used and ctx.trust.s.max_delay > 0.0:
+        expected = field_ned(mem.norm, mem.dip, ctx.nav.field_direction)
+        alpha = min(1.0, prop.duration / ctx.trust.s.reference_tau)
+        mem.delay.learn(turn, measured - expected, alpha, mem.norm, ctx.trust.s.max_delay)
     innovation = _heading_innovation(decision.world, ctx.nav) if decision.world is not None else math.nan
     offset = (float(decision.offset[0]), float(decision.offset[1]), float(decision.offset[2]))
     return _MagResult(not used, innovation, norm, dip, decision.state, offset)
