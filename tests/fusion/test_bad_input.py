@@ -23,7 +23,7 @@ def test_nan_sample_is_skipped_and_leaves_the_state_untouched(short_drive: Simul
     s = f.step(t[1500], [np.nan, 0.0, 0.0], a[1500], m[1500])
     assert s.skipped and s.mag_rejected and s.acc_rejected
     after = f.state
-    assert after.quat == before.quat and after.bias == before.bias
+    assert np.array_equal(after.nav.quat, before.nav.quat) and np.array_equal(after.bias, before.bias)
     np.testing.assert_array_equal(after.covariance, before.covariance)
     np.testing.assert_array_equal(after.carry.sums, before.carry.sums)
     # The held output is the last good estimate.

@@ -65,7 +65,7 @@ def test_step_by_step_equals_batch_with_wheel_speed(short_drive: SimulatedDrive)
     for name in _COMPARED + _FLAGS:
         stepped = np.array([getattr(s, name) for s in samples])
         np.testing.assert_array_equal(stepped, getattr(batch, name), err_msg=name)
-    assert live.state.acc_bias == batch.final_state.acc_bias
+    assert np.array_equal(live.state.acc_bias, batch.final_state.acc_bias)
     assert live.state.acc_bias != [0.0, 0.0]  # the bias states were exercised
 
 
