@@ -12,18 +12,22 @@ these states (:class:`FieldState`):
 ``SENSOR_FIXED``
     A disturbance that turns with the sensor (a magnet attached to it, a toolbox in the van) is a body-frame offset
     ``d``: ``m_k = R_kᵀ c + d``, i.e. in the world frame ``w_j = c + R̄_j d`` with ``c`` the world field. Over the
-    last ``mag_window_s`` of blocks this is linear least squares in ``(c, d)``; centred on the window means,
+    blocks since the field stopped agreeing with the reference (forgotten with the time constant
+    ``mag_window_s``) this is linear least squares in ``(c, d)``; with ``c`` eliminated,
 
         d = N⁺ ∑ (R̄_j − R̄̄)ᵀ (w_j − w̄),   N = ∑ (R̄_j − R̄̄)ᵀ (R̄_j − R̄̄),   Σ_d = σ² N⁺
 
-    (``σ`` the fit's residual RMS; only the directions the window's rotations make observable are fitted). A fit that is
-    consistent (residual RMS below half the |B| gate), with a significant offset (χ²₃ of ``d`` ≥ 16), whose
-    corrected field ``w − R̄ d`` agrees with the reference, makes the field usable again: the heading update then
-    uses the corrected field with its variance increased by what ``Σ_d`` implies for the field's azimuth. The
-    offset is kept (and re-tested on each block) while the raw field stays off the reference; it is the
-    hand-off to online recalibration (``HeadingResult.mag_offset``).
+    (``R̄̄``, ``w̄`` the means, ``σ`` the fit's residual RMS), accumulated as sums (:class:`OffsetSums`) and solved
+    on the directions the sensor's turning makes observable only. A fit that stops being consistent (residual RMS
+    above half the |B| gate) restarts from the current block. A consistent fit with a significant offset (χ²
+    of ``d`` ≥ 16) whose corrected field ``w − R̄ d`` agrees with the reference makes the field usable again: the
+    heading update then uses the corrected field with its variance increased by what ``Σ_d`` implies for the
+    field's azimuth (for a sensor that turns about one axis only, a vehicle that yaws, only the horizontal field
+    is tested: the unobservable offset along that axis shifts the vertical field, not its azimuth). The offset is
+    kept (and re-tested on each block) while the raw field stays off the reference; it is the hand-off to online
+    recalibration (``HeadingResult.mag_offset``).
 ``new world reference``
-    A consistent fit *without* a significant offset, over a window in which the sensor turned enough for the two
+    A consistent fit *without* a significant offset, over blocks in which the sensor turned enough for the two
     cases to be told apart (at least two observable directions of ``d``), is a world field that differs from the
     reference (a new place, a steel floor): its |c| and dip become the reference. The time this takes is the time
     the data need to make the distinction, not a constant.
@@ -49,6 +53,7 @@ from headingkit.conventions import FloatArray
 _GATE_SIGMAS = 4.0  # an adaptive gate is this many σ of the trusted scatter
 _OFFSET_CHI2 = 16.0  # χ² (3 dof) above which a fitted offset is significant
 _OBSERVABLE_SPREAD = 0.02  # rad²: eigenvalue of N / n above which a direction of d is observable (≈ 8° rms turn)
+_MIN_BLOCKS = 5  # the offset fit needs at least this many blocks since the onset
 
 
 class FieldState(IntEnum):
@@ -128,47 +133,95 @@ class DelayFit:
 
 
 @dataclass(slots=True)
+class OffsetSums:
+    """The normal equations of ``w_j = c + R̄_j d`` since the onset, exponentially forgotten: ``n``, ``∑ w``,
+    ``∑ R̄``, ``∑ R̄ᵀ R̄``, ``∑ R̄ᵀ w`` and ``∑ |w|²``."""
+
+    n: float = 0.0
+    w: FloatArray = field(default_factory=lambda: np.zeros(3))
+    r: FloatArray = field(default_factory=lambda: np.zeros((3, 3)))
+    rr: FloatArray = field(default_factory=lambda: np.zeros((3, 3)))
+    rw: FloatArray = field(default_factory=lambda: np.zeros(3))
+    ww: float = 0.0
+
+    def copy(self) -> OffsetSums:
+        return OffsetSums(self.n, self.w.copy(), self.r.copy(), self.rr.copy(), self.rw.copy(), self.ww)
+
+    def add(self, world: FloatArray, rotation: FloatArray, keep: float) -> None:
+        """Forget by the factor ``keep`` (0–1), then add one block."""
+        self.n = keep * self.n + 1.0
+        self.w = keep * self.w + world
+        self.r = keep * self.r + rotation
+        self.rr = keep * self.rr + rotation.T @ rotation
+        self.rw = keep * self.rw + rotation.T @ world
+        self.ww = keep * self.ww + float(world @ world)
+
+    def fit(self, field_strength: float) -> OffsetFit:
+        """Least squares on the observable directions: with ``c = (∑ w − ∑ R̄ d) / n`` eliminated,
+
+            N = ∑ R̄ᵀR̄ − (∑ R̄)ᵀ(∑ R̄) / n,   d = N⁺ (∑ R̄ᵀ w − (∑ R̄)ᵀ ∑ w / n),   N = V Λ Vᵀ,
+
+        fitted along the eigenvectors whose ``λ / n`` reach ``_OBSERVABLE_SPREAD`` (≈ 8° rms of turning across
+        them); the others (the vertical axis of a vehicle that only yaws) stay at zero offset."""
+        n = self.n
+        normal = self.rr - self.r.T @ self.r / n
+        rhs = self.rw - self.r.T @ self.w / n
+        eigval, eigvec = np.linalg.eigh(normal)
+        keep = eigval >= _OBSERVABLE_SPREAD * n
+        v = eigvec[:, keep]
+        inverse = v @ np.diag(1.0 / eigval[keep]) @ v.T  # N⁺ on the observable subspace
+        d = inverse @ rhs
+        c = (self.w - self.r @ d) / n
+        # ∑ |w_j − c − R̄_j d|² expanded in the sums
+        rss = (
+            self.ww + n * float(c @ c) + float(d @ self.rr @ d)
+            - 2.0 * float(c @ self.w) - 2.0 * float(d @ self.rw) + 2.0 * float(c @ self.r @ d)
+        )  # fmt: skip
+        dof = max(3.0 * n - 3.0 - float(keep.sum()), 1.0)
+        rms = max(math.sqrt(max(rss, 0.0) / dof), 1e-3 * field_strength)
+        return OffsetFit(c, d, rms**2 * inverse, rms, int(keep.sum()))
+
+
+@dataclass(slots=True)
 class FieldMemory:
     """What the disturbance model remembers between blocks."""
 
-    window_blocks: int
+    window_s: float  # forgetting time constant of the offset fit, s
     norm: float = math.nan  # reference |B|, field units
     dip: float = math.nan  # reference dip, rad (positive down)
     norm_scatter_var: float = 0.0  # variance of the relative |B| deviation over trusted blocks
     dip_scatter_var: float = 0.0  # rad²
     rejected_time: float = 0.0  # s since the field was last usable
+    innovation_var: float = math.radians(2.0) ** 2  # rad², scatter of the heading innovation of trusted fields
     offset: FloatArray | None = None  # body offset of a sensor-fixed disturbance, field units
     offset_cov: FloatArray | None = None
+    offset_observable: int = 0  # directions of the offset the fit could see
     reacquire: bool = False  # a new calibration: the next usable field sets the heading whatever its innovation
-    worlds: list[FloatArray] = field(default_factory=list)  # the window: w_j
-    rotations: list[FloatArray] = field(default_factory=list)  # R̄_j
+    sums: OffsetSums = field(default_factory=OffsetSums)  # the offset fit since the onset
     delay: DelayFit = field(default_factory=DelayFit)
 
     def copy(self) -> FieldMemory:
         return FieldMemory(
-            self.window_blocks,
+            self.window_s,
             self.norm,
             self.dip,
             self.norm_scatter_var,
             self.dip_scatter_var,
             self.rejected_time,
+            self.innovation_var,
             None if self.offset is None else self.offset.copy(),
             None if self.offset_cov is None else self.offset_cov.copy(),
+            self.offset_observable,
             self.reacquire,
-            list(self.worlds),
-            list(self.rotations),
+            self.sums.copy(),
             DelayFit(self.delay.uu, self.delay.ue, self.delay.value),
         )
 
-    def remember(self, obs: FieldObservation) -> None:
-        self.worlds.append(obs.world)
-        self.rotations.append(obs.rotation)
-        if len(self.worlds) > self.window_blocks:
-            del self.worlds[0], self.rotations[0]
-
-    def forget_window(self) -> None:
-        self.worlds.clear()
-        self.rotations.clear()
+    def forget_offset(self) -> None:
+        """No sensor-fixed offset any more; the next onset starts a new fit."""
+        self.offset = self.offset_cov = None
+        self.offset_observable = 0
+        self.sums = OffsetSums()
 
 
 @dataclass(frozen=True, slots=True)
@@ -188,32 +241,6 @@ def dip_of(world: FloatArray) -> float:
     return math.atan2(float(world[2]), math.hypot(float(world[0]), float(world[1])))
 
 
-def fit_offset(worlds: list[FloatArray], rotations: list[FloatArray], field_strength: float) -> OffsetFit:
-    """The window fit ``w_j = c + R̄_j d`` (module docstring), ``worlds`` (3,) and ``rotations`` (3, 3) per block.
-
-    Solved on the observable directions only: with ``N = V Λ Vᵀ``, the directions whose ``λ / n`` reach the
-    rotation spread ``_OBSERVABLE_SPREAD`` (≈ 8° rms) are fitted, the others (e.g. the vertical axis of a vehicle
-    that only yaws) are left at zero offset.
-    """
-    w = np.array(worlds)
-    r = np.array(rotations)
-    n = w.shape[0]
-    dw = w - w.mean(axis=0)
-    dr = r - r.mean(axis=0)
-    normal = np.einsum("jki,jkl->il", dr, dr)  # N = ∑ ΔR̄ᵀ ΔR̄
-    rhs = np.einsum("jki,jk->i", dr, dw)
-    eigval, eigvec = np.linalg.eigh(normal)
-    keep = eigval >= _OBSERVABLE_SPREAD * n
-    v = eigvec[:, keep]
-    inverse = v @ np.diag(1.0 / eigval[keep]) @ v.T  # N⁺ on the observable subspace
-    d = inverse @ rhs
-    residual = dw - np.einsum("jik,k->ji", dr, d)
-    dof = max(3 * n - 3 - int(keep.sum()), 1)
-    rms = max(math.sqrt(float(np.sum(residual * residual)) / dof), 1e-3 * field_strength)
-    c = w.mean(axis=0) - r.mean(axis=0) @ d
-    return OffsetFit(c, d, rms**2 * inverse, rms, int(keep.sum()))
-
-
 class FieldTrust:
     """The disturbance model (module docstring) over a :class:`FieldMemory`."""
 
@@ -228,7 +255,6 @@ class FieldTrust:
 
     def assess(self, mem: FieldMemory, obs: FieldObservation) -> FieldDecision:
         """Decide the block's :class:`FieldState` and the field to use; updates ``mem``."""
-        mem.remember(obs)
         if math.isnan(mem.norm):
             mem.norm = obs.norm
         if math.isnan(mem.dip):
@@ -236,19 +262,27 @@ class FieldTrust:
         norm_gate, dip_gate = self.gates(mem)
         nd, dd = self.deviations(mem, obs.norm, obs.world)
         if nd <= norm_gate and dd <= dip_gate:
-            mem.offset = mem.offset_cov = None
+            mem.forget_offset()
             return FieldDecision(FieldState.TRUSTED, obs.world, 0.0, np.zeros(3), nd, dd)
 
-        if len(mem.worlds) >= max(4, mem.window_blocks // 2):
-            fit = fit_offset(mem.worlds, mem.rotations, mem.norm)
-            if fit.residual_rms <= 0.5 * norm_gate * mem.norm:
-                if fit.offset_chi2() >= _OFFSET_CHI2:
-                    mem.offset, mem.offset_cov = fit.offset, fit.offset_cov
-                elif fit.observable >= 2 and mem.offset is None:
-                    return self._adopt(mem, fit, obs)
+        mem.sums.add(obs.world, obs.rotation, math.exp(-obs.duration / mem.window_s))
+        if mem.sums.n >= _MIN_BLOCKS:
+            fit = mem.sums.fit(mem.norm)
+            if fit.residual_rms > 0.5 * norm_gate * mem.norm:
+                mem.sums = OffsetSums()  # not one field and one offset since the onset: start again from here
+                mem.sums.add(obs.world, obs.rotation, 0.0)
+            elif fit.offset_chi2() >= _OFFSET_CHI2:
+                mem.offset, mem.offset_cov, mem.offset_observable = fit.offset, fit.offset_cov, fit.observable
+            elif fit.observable >= 2 and mem.offset is None:
+                return self._adopt(mem, fit, obs)
         if mem.offset is not None and mem.offset_cov is not None:
             corrected = obs.world - obs.rotation @ mem.offset
-            nd_c, dd_c = self.deviations(mem, float(np.linalg.norm(corrected)), corrected)
+            if mem.offset_observable == 3:
+                nd_c, dd_c = self.deviations(mem, float(np.linalg.norm(corrected)), corrected)
+            else:
+                # A sensor that turns about one axis only (a vehicle that yaws) cannot see the offset along that
+                # axis; it shifts the field's vertical part, not its azimuth: only the horizontal field is tested.
+                nd_c, dd_c = self.horizontal_deviation(mem, corrected), 0.0
             if nd_c <= norm_gate and dd_c <= dip_gate:
                 extra = _azimuth_variance(corrected, obs.rotation @ mem.offset_cov @ obs.rotation.T)
                 return FieldDecision(FieldState.SENSOR_FIXED, corrected, extra, mem.offset, nd_c, dd_c)
@@ -262,10 +296,16 @@ class FieldTrust:
         """Relative |B| and dip (rad) deviations of a field from the reference."""
         return abs(norm - mem.norm) / mem.norm, abs(dip_of(world) - mem.dip)
 
+    def horizontal_deviation(self, mem: FieldMemory, world: FloatArray) -> float:
+        """Relative deviation of a field's horizontal magnitude from the reference's, ``H cos I``."""
+        expected = mem.norm * math.cos(mem.dip)
+        return abs(math.hypot(float(world[0]), float(world[1])) - expected) / expected
+
     def _adopt(self, mem: FieldMemory, fit: OffsetFit, obs: FieldObservation) -> FieldDecision:
         """A consistent world field off the reference: it becomes the reference (new place, steel floor)."""
         mem.norm = float(np.linalg.norm(fit.world_field))
         mem.dip = dip_of(fit.world_field)
+        mem.forget_offset()
         nd, dd = self.deviations(mem, obs.norm, obs.world)
         return FieldDecision(FieldState.TRUSTED, obs.world, 0.0, np.zeros(3), nd, dd)
 

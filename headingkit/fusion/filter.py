@@ -62,7 +62,7 @@ class FilterState:
     nav: NavState = field(default_factory=_identity_nav)  # attitude at the open block's start, biases, β
     covariance: FloatArray = field(default_factory=lambda: np.eye(DIM_X))  # error-state P (see fusion.ekf)
     acc: AccMemory = field(default_factory=AccMemory)
-    magnetic: FieldMemory = field(default_factory=lambda: FieldMemory(window_blocks=30))
+    magnetic: FieldMemory = field(default_factory=lambda: FieldMemory(window_s=30.0))
     last_outcome: BlockOutcome = field(default_factory=lambda: BlockOutcome(True, True, False))
     last_output: dict[str, Any] | None = None  # outputs of the last processed sample (held over NaN samples)
 
@@ -133,8 +133,7 @@ class HeadingFilter:
         self.set_calibration(calibration, reset_reference=state is None)
 
     def _fresh_state(self) -> FilterState:
-        window = max(2, math.ceil(self.settings.mag_window_s * self.settings.update_rate_hz))
-        return FilterState(magnetic=FieldMemory(window_blocks=window))
+        return FilterState(magnetic=FieldMemory(window_s=self.settings.mag_window_s))
 
     # ------------------------------------------------------------------------------------------ state / config
     @property
@@ -167,8 +166,7 @@ class HeadingFilter:
             mem.norm = strength if strength > 0 else math.nan
             mem.dip = math.nan if self._earth is None else self._earth.dip_rad
             mem.norm_scatter_var = mem.dip_scatter_var = mem.rejected_time = 0.0
-            mem.offset = mem.offset_cov = None
-            mem.forget_window()
+            mem.forget_offset()
             mem.reacquire = self._state.initialized
             # Field samples of the open block were calibrated the old way: drop them from its update.
             sums = self._state.carry.sums
@@ -183,8 +181,7 @@ class HeadingFilter:
         fresh.nav.gyro_bias = old.nav.gyro_bias.copy()
         fresh.nav.acc_bias = old.nav.acc_bias.copy()
         keep = old.magnetic.copy()
-        keep.forget_window()
-        keep.offset = keep.offset_cov = None
+        keep.forget_offset()
         keep.rejected_time = 0.0
         keep.reacquire = False
         fresh.magnetic = keep

@@ -30,7 +30,7 @@ class FusionSettings:
         gyro_noise_dps: angle random walk, deg/√s (= deg/s/√Hz). Default 0.03.
         gyro_scale_uncertainty: relative scale-factor/misalignment uncertainty; adds (k·|ω|)² to the attitude
             process noise during fast rotation. Default 0.003.
-        gyro_bias_walk_dps: bias random walk, deg/s/√s. Default 0.0005.
+        gyro_bias_walk_dps: bias random walk, deg/s/√s. Default 0.002 (an automotive MEMS gyro; BROAD's is steadier).
         gyro_bias_sigma_dps: initial gyro bias uncertainty (1σ), deg/s. Default 0.5.
     Accelerometer (inclination) update
         acc_noise_deg: 1σ inclination noise of one update, deg. Default 4 (leave-one-out on BROAD).
@@ -58,7 +58,7 @@ class FusionSettings:
             drive of the same vehicle learned (``HeadingFilter.state.acc_bias``): before the first turn a bias
             cannot be told from a tilt, so a known one shortens that phase. Default 0.
     Magnetometer (heading-only) update and the disturbance model (:mod:`headingkit.fusion.field_trust`)
-        mag_noise_deg: 1σ heading noise of one averaged update, deg. Default 8 (chosen by leave-one-out
+        mag_noise_deg: 1σ heading noise of one averaged update, deg. Default 12 (chosen by leave-one-out
             cross-validation on the ten BROAD development trials; VQF's magnetometer time constant is as slow).
         mag_direction_sigma_deg: 1σ of the local field direction β (how far the field the sensor sees may point
             from the reference north: nearby steel, residual calibration error), deg. Bounds how well the
@@ -68,7 +68,8 @@ class FusionSettings:
             of the trusted scatter). Default 0.12.
         mag_dip_gate_deg: floor of the dip gate, deg (likewise). Default 8.
         mag_chi2_gate: χ² (1 dof) innovation gate of the heading update. Default 16.
-        mag_window_s: window of the sensor-fixed / new-reference fit ``w = c + R̄ d``, s. Default 3.
+        mag_window_s: longest window of the sensor-fixed / new-reference fit ``w = c + R̄ d``, s (the fit uses the
+            shortest recent stretch in which the sensor turned enough). Default 30.
         mag_max_rejection_s: after this long without a usable field it is used again with inflated noise (and a
             consistent field the χ² gate keeps refusing re-acquires the heading), s. Default 60.
         mag_reference_tau_s: time constant with which the reference |B| and dip follow trusted fields, s.
@@ -106,7 +107,7 @@ class FusionSettings:
     gap_rate_sigma_dps: float = 30.0
     gyro_noise_dps: float = 0.03
     gyro_scale_uncertainty: float = 0.003
-    gyro_bias_walk_dps: float = 0.0005
+    gyro_bias_walk_dps: float = 0.002
     gyro_bias_sigma_dps: float = 0.5
     acc_noise_deg: float = 4.0
     acc_rest_noise_deg: float = 0.5
@@ -122,13 +123,13 @@ class FusionSettings:
     acc_bias_walk_mps2: float = 0.0005
     acc_bias_x_mps2: float = 0.0
     acc_bias_y_mps2: float = 0.0
-    mag_noise_deg: float = 8.0
+    mag_noise_deg: float = 12.0
     mag_direction_sigma_deg: float = 0.7
     mag_direction_tau_s: float = 30.0
     mag_norm_gate: float = 0.12
     mag_dip_gate_deg: float = 8.0
     mag_chi2_gate: float = 16.0
-    mag_window_s: float = 3.0
+    mag_window_s: float = 30.0
     mag_max_rejection_s: float = 60.0
     mag_reference_tau_s: float = 60.0
     mag_max_delay_s: float = 0.05

@@ -404,7 +404,7 @@ def magnetometer_update(ctx: UpdateContext, prop: Propagation, force_mag_rejecte
         ctx.trust.learn(mem, _DISTURBED, prop.duration, norm, world)
         return _MagResult(mag_norm=norm, mag_dip=dip, field_state=FieldState.DISTURBED)
     decision = ctx.trust.assess(mem, FieldObservation(world, prop.mean_rotation(), norm, prop.duration))
-    used = decision.world is not None and _heading_update(ctx, decision)
+    used = decision.world is not None and _heading_update(ctx, decision, prop.duration)
     if not used and decision.state != FieldState.DISTURBED:
         decision = _DISTURBED
     ctx.trust.learn(mem, decision, prop.duration, norm, world)
@@ -423,9 +423,15 @@ def _heading_innovation(world: FloatArray, nav: NavState) -> float:
     return math.remainder(y, 2.0 * math.pi)
 
 
-def _heading_update(ctx: UpdateContext, decision: FieldDecision) -> bool:
-    """The heading-only update with the χ² gate; returns whether it was applied. A field the χ² gate refuses
-    for ``mag_max_rejection_s`` (while its |B| and dip hold) re-acquires the heading: the heading is the suspect."""
+def _heading_update(ctx: UpdateContext, decision: FieldDecision, duration: float) -> bool:
+    """The heading-only update with its χ² gate; returns whether it was applied.
+
+    The gate compares the innovation with what trusted fields actually show, ``H P Hᵀ + s²`` with ``s²`` the
+    learned scatter of their innovations (plus the decision's own extra variance), not with the deliberately large
+    measurement noise ``mag_noise_deg`` (which sets how slowly the field pulls the heading): the onset of a
+    disturbance that |B| and dip do not see yet is caught here. A field the gate refuses for
+    ``mag_max_rejection_s`` (``DEGRADED``) re-acquires the heading: the heading itself is then the suspect.
+    """
     kf, c, mem = ctx.kf, ctx.coef, ctx.magnetic
     world = decision.world
     assert world is not None
@@ -435,13 +441,17 @@ def _heading_update(ctx: UpdateContext, decision: FieldDecision) -> bool:
     h = np.zeros((1, ekf.DIM_X))
     h[0, 0], h[0, 2], h[0, ekf.FIELD_DIRECTION] = -float(world[2]) / horizontal, 1.0, -1.0
     y = _heading_innovation(world, ctx.nav)
-    variance = c.mag_var + decision.extra_variance
-    s = float(kf.innovation_covariance(h, np.array([[variance]]))[0, 0])
-    if mem.reacquire or y * y > c.mag_chi2 * s and decision.state == FieldState.DEGRADED:
+    predicted = float(kf.innovation_covariance(h, np.zeros((1, 1)))[0, 0])
+    gate = c.mag_chi2 * (predicted + mem.innovation_var + decision.extra_variance)
+    if mem.reacquire or (y * y > gate and decision.state == FieldState.DEGRADED):
         kf.inflate(2, y * y)
         mem.reacquire = False
-    elif y * y > c.mag_chi2 * s:
+    elif y * y > gate:
         return False
+    elif decision.state == FieldState.TRUSTED:
+        alpha = min(1.0, duration / ctx.trust.s.reference_tau)
+        mem.innovation_var += alpha * (max(y * y - predicted, 0.0) - mem.innovation_var)
+    variance = c.mag_var + decision.extra_variance
     kf.update_constrained(np.array([y]), h, np.array([[variance]]), ekf.FREEZE_TILT)
     return True
 

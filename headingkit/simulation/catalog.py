@@ -23,6 +23,8 @@ DEFAULT_DURATION_S: dict[str, float] = {
     "fast-laps": 240.0,
     "sensor-dropout": 120.0,
     "clock-steps": 120.0,
+    "attached-magnet": 240.0,
+    "magnetic-landmark": 240.0,
 }
 SCENARIOS: tuple[str, ...] = tuple(DEFAULT_DURATION_S)
 """Every scenario name, in the order above."""

@@ -36,7 +36,7 @@ from headingkit.simulation.sensors import (
     measure_mag,
 )
 
-__all__ = ["CHUNK_SAMPLES", "DriveGenerator", "DriveSpec", "DriveStream"]
+__all__ = ["CHUNK_SAMPLES", "DriveGenerator", "DriveSpec", "DriveStream", "path_positions"]
 
 CHUNK_SAMPLES = 4096
 """Samples per range of a :class:`DriveStream` by default (≈ 20 s at 200 Hz, ≈ 1.3 MB of samples and truth)."""
@@ -78,6 +78,35 @@ class DriveSpec:
         return (self.n - 1) / self.rate_hz
 
 
+def _integrate_positions(carried: FloatArray, velocity: FloatArray, has_before: int, rate_hz: float) -> FloatArray:
+    """Positions (N, 3) m of the samples of ``velocity`` (trapezoidal, in sample order): with ``has_before`` = 1 the
+    first row is the sample before the range, whose position is ``carried``; with 0 the range starts the drive at 0.
+    Sequential sums (``np.cumsum``), so ranges of any size give the same numbers as the drive at once."""
+    steps = 0.5 * (velocity[1:] + velocity[:-1]) / rate_hz
+    first = carried if has_before else np.zeros(3)
+    return np.cumsum(np.vstack([first[None, :], steps]), axis=0)  # type: ignore[no-any-return]
+
+
+def path_positions(motion: Motion, n: int, rate_hz: float, samples: list[int]) -> list[tuple[FloatArray, FloatArray]]:
+    """Where the vehicle is and how fast it moves (NED position m, velocity m/s) at each of ``samples`` (sample
+    indices, increasing), running its ``motion`` ahead in ranges (what a scenario that places things along the
+    path needs before the first sample is made)."""
+    out: list[tuple[FloatArray, FloatArray]] = []
+    position, distance, lo = np.zeros(3), 0.0, 0
+    todo = sorted(samples)
+    while todo and lo < n:
+        hi = min(lo + CHUNK_SAMPLES, n)
+        att = motion.attitude(lo, hi, distance)
+        pos = _integrate_positions(position, att.velocity_ned, 1 if lo else 0, rate_hz)
+        while todo and todo[0] < hi:
+            k = todo.pop(0) - lo
+            out.append((pos[k].copy(), att.velocity_ned[k].copy()))
+        position, distance, lo = pos[-1], float(att.distance[-1]), hi - 1
+        if hi == n:
+            break
+    return out
+
+
 class DriveGenerator:
     """Makes a :class:`DriveSpec`'s samples in consecutive ranges (:meth:`next`), from its first sample on."""
 
@@ -91,6 +120,8 @@ class DriveGenerator:
                                          rng=np.random.default_rng(spec.gnss_seed))  # fmt: skip
         self.start = 0  # the next sample to make
         self.distance = 0.0  # distance travelled at sample start − 2 (at sample 0 for the first range), m
+        self.position = np.zeros(3)  # NED position at sample start − 1 (landmarks need it), m from the start
+        self.track = any(e.kind == "landmark" for e in spec.events)
 
     @property
     def done(self) -> bool:
@@ -112,7 +143,11 @@ class DriveGenerator:
         inner = slice(start - first, stop - first)
         m = stop - start
         t = np.arange(start, stop) / s.rate_hz
-        disturbance_ned, hard_iron, disturbed = apply_events(s.events, t, s.errors.hard_iron)
+        position = None
+        if self.track:
+            position = _integrate_positions(self.position, att.velocity_ned, start - first, s.rate_hz)[inner]
+            self.position = position[-1].copy()
+        disturbance_ned, hard_iron, disturbed = apply_events(s.events, t, s.errors.hard_iron, position)
         r_nb = r_nb[inner]
         field_body = rotate_inverse(r_nb, np.broadcast_to(s.field.ned_ut(), (m, 3)))
         disturbance_body = rotate_inverse(r_nb, disturbance_ned)

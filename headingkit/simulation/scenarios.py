@@ -18,6 +18,12 @@ Scenarios (default duration in brackets):
 * ``sensor-dropout`` [120 s] — a drive in which the IMU goes silent for 5 s and restarts (counters reset), and the
   magnetometer's frame freezes for 10 s (:mod:`headingkit.simulation.faults`).
 * ``clock-steps`` [120 s] — a drive whose frame timestamps step forward by 5 s and back again (a host clock step).
+* ``attached-magnet`` [240 s] — a drive during which a magnet sticks to the sensor for 60 s from 0.3 × duration:
+  a sensor-fixed field of 0.6·H (random direction, sensor axes) on and off again, like BROAD's attached-magnet
+  trials (:data:`ATTACHED_MAGNET`).
+* ``magnetic-landmark`` [240 s] — a drive past two fixed magnetic sources beside the road (dipoles 3 m from the
+  path at 0.35 and 0.7 × duration whose field is 1.0·H at 3 m): a disturbance that depends on where the vehicle
+  is, like BROAD's stationary-magnet trials.
 
 GNSS (``gnss_rate_hz``, 1–10 Hz): position, course and speed over ground with realistic noise
 (:mod:`headingkit.simulation.gnss`), truth included.
@@ -40,7 +46,7 @@ from headingkit.simulation.catalog import DEFAULT_DECIMAL_YEAR, DEFAULT_DURATION
 from headingkit.simulation.drive import SimulatedDrive
 from headingkit.simulation.events import MagEvent
 from headingkit.simulation.faults import scenario_faults
-from headingkit.simulation.generator import DriveSpec, DriveStream
+from headingkit.simulation.generator import DriveSpec, DriveStream, path_positions
 from headingkit.simulation.gnss import check_gnss_rate
 from headingkit.simulation.profiles import DriveMotion, Motion, RoadShape, TumbleMotion, plan_drive
 from headingkit.simulation.sensors import SensorErrors
@@ -48,6 +54,11 @@ from headingkit.simulation.sensors import SensorErrors
 MOUNTING_ERROR_DEG = 3.0
 """Yaw of the true IMU mounting relative to the given one in the ``mounting-error`` scenario, deg."""
 DEFAULT_GNSS_RATE_HZ: dict[str, float] = {"mounting-error": 5.0}
+ATTACHED_MAGNET = (0.6, 60.0)
+"""The ``attached-magnet`` scenario's magnet: its field as a fraction of H, and how long it stays, s."""
+LANDMARKS = ((0.35, 0.7), 3.0, 1.0)
+"""The ``magnetic-landmark`` scenario: when the vehicle passes each source (fractions of the duration), how far
+from the path it stands (m), and its field at that distance (fraction of H)."""
 """Scenarios with a GNSS receiver on the bus by default, and its fix rate (Hz)."""
 
 
@@ -82,6 +93,13 @@ def _events_for(scenario: str, duration_s: float, strength_ut: float, rng: np.ra
             )
             for t0 in starts
         ]
+    if scenario == "attached-magnet":
+        direction = rng.normal(size=3)
+        fraction, length_s = ATTACHED_MAGNET
+        vec = tuple(fraction * strength_ut * direction / np.linalg.norm(direction))
+        t0 = 0.3 * duration_s
+        return [MagEvent(kind="attached_magnet", t_start_s=t0, duration_s=min(length_s, 0.6 * duration_s),
+                         vector_ut=vec, description="magnet on the sensor")]  # fmt: skip
     if scenario == "disturbance":
         return [
             MagEvent(
@@ -93,6 +111,26 @@ def _events_for(scenario: str, duration_s: float, strength_ut: float, rng: np.ra
             )
         ]
     return []
+
+
+def _landmarks(motion: Motion, n: int, rate_hz: float, strength_ut: float, rng: np.random.Generator) -> list[MagEvent]:
+    """The ``magnetic-landmark`` sources: beside the path (left or right at random) where the vehicle is at the
+    times :data:`LANDMARKS` gives, dipole axes horizontal in a random direction. Where the vehicle will be is found
+    by running its motion ahead (:func:`~headingkit.simulation.generator.path_positions`)."""
+    fractions, distance_m, fraction_h = LANDMARKS
+    samples = [min(n - 1, round(f * (n - 1))) for f in fractions]
+    where_at = path_positions(motion, n, rate_hz, samples)
+    out = []
+    for f, (position, velocity) in zip(fractions, where_at, strict=True):
+        v = velocity[:2]
+        along = v / np.linalg.norm(v) if np.linalg.norm(v) > 0.1 else np.array([1.0, 0.0])
+        side = np.array([-along[1], along[0]]) * rng.choice([-1.0, 1.0])
+        where = (float(position[0] + distance_m * side[0]), float(position[1] + distance_m * side[1]),
+                 float(position[2]))  # fmt: skip
+        out.append(MagEvent(kind="landmark", t_start_s=f * (n - 1) / rate_hz, vector_ut=_horizontal(rng, fraction_h
+                            * strength_ut), position_m=where, reference_distance_m=distance_m,
+                            description="steel beside the road"))  # fmt: skip
+    return out
 
 
 def _motion(scenario: str, n: int, rate_hz: float, duration_s: float, streams: list[Any], dynamics: float) -> Motion:
@@ -206,6 +244,8 @@ def simulate_stream(
         if events is not None
         else tuple(_events_for(scenario, duration, field.field_strength_ut, np.random.default_rng(streams[4])))
     )
+    if events is None and scenario == "magnetic-landmark":
+        ev = tuple(_landmarks(motion, n, rate_hz, field.field_strength_ut, np.random.default_rng(streams[4])))
     spec = DriveSpec(
         scenario=scenario, seed=int(seed), rate_hz=float(rate_hz), n=n, motion=motion, errors=errors, field=field,
         events=tuple(sorted(ev, key=lambda e: e.t_start_s)), mounting=r_bs, location=location, gnss_rate_hz=gnss_hz,

@@ -9,7 +9,8 @@ import numpy as np
 from headingkit.fusion import FusionSettings, HeadingFilter, HeadingResult, estimate
 from headingkit.simulation import SimulatedDrive
 
-_COMPARED = ("quat", "heading_deg", "true_heading_deg", "heading_sigma_deg", "gyro_bias", "covariance_diag")
+_COMPARED = ("quat", "heading_deg", "true_heading_deg", "heading_sigma_deg", "gyro_bias", "covariance_diag", "mag_offset",
+             "field_direction", "field_state")
 _FLAGS = ("mag_rejected", "acc_rejected", "at_rest", "skipped", "time_gap", "updated")
 
 
@@ -66,7 +67,7 @@ def test_step_by_step_equals_batch_with_wheel_speed(short_drive: SimulatedDrive)
         stepped = np.array([getattr(s, name) for s in samples])
         np.testing.assert_array_equal(stepped, getattr(batch, name), err_msg=name)
     assert np.array_equal(live.state.acc_bias, batch.final_state.acc_bias)
-    assert live.state.acc_bias != [0.0, 0.0]  # the bias states were exercised
+    assert np.any(live.state.acc_bias != 0.0)  # the bias states were exercised
 
 
 def test_state_is_a_snapshot(short_drive: SimulatedDrive) -> None:
