@@ -19,7 +19,7 @@ these states (:class:`FieldState`):
 
     (``R̄̄``, ``w̄`` the means, ``σ`` the fit's residual RMS), accumulated as sums (:class:`OffsetSums`) and solved
     on the directions the sensor's turning makes observable only. A fit that stops being consistent (residual RMS
-    above half the |B| gate) restarts from the current block. A consistent fit with a significant offset (χ²
+    above half the |B| gate) drops its offset and restarts from the current block. A consistent fit with a significant offset (χ²
     of ``d`` ≥ 16) whose corrected field ``w − R̄ d`` agrees with the reference makes the field usable again: the
     heading update then uses the corrected field with its variance increased by what ``Σ_d`` implies for the
     field's azimuth (for a sensor that turns about one axis only, a vehicle that yaws, only the horizontal field
@@ -28,7 +28,8 @@ these states (:class:`FieldState`):
     recalibration (``HeadingResult.mag_offset``).
 ``new world reference``
     A consistent fit *without* a significant offset, over blocks in which the sensor turned enough for the two
-    cases to be told apart (at least two observable directions of ``d``), is a world field that differs from the
+    cases to be told apart (at least two observable directions of ``d``) and the world field stayed steady (its
+    scatter about the mean within half that bound), is a world field that differs from the
     reference (a new place, a steel floor): its |c| and dip become the reference. The time this takes is the time
     the data need to make the distinction, not a constant.
 ``DISTURBED``
@@ -53,7 +54,7 @@ from headingkit.conventions import FloatArray
 _GATE_SIGMAS = 4.0  # an adaptive gate is this many σ of the trusted scatter
 _OFFSET_CHI2 = 16.0  # χ² (3 dof) above which a fitted offset is significant
 _OBSERVABLE_SPREAD = 0.02  # rad²: eigenvalue of N / n above which a direction of d is observable (≈ 8° rms turn)
-_MIN_BLOCKS = 5  # the offset fit needs at least this many blocks since the onset
+_MIN_BLOCKS = 10  # the offset fit needs at least this many blocks since the onset
 
 
 class FieldState(IntEnum):
@@ -155,6 +156,11 @@ class OffsetSums:
         self.rr = keep * self.rr + rotation.T @ rotation
         self.rw = keep * self.rw + rotation.T @ world
         self.ww = keep * self.ww + float(world @ world)
+
+    def static_rms(self) -> float:
+        """RMS scatter of the world field about its mean (the fit with no offset), per component."""
+        spread = self.ww - float(self.w @ self.w) / self.n
+        return math.sqrt(max(spread, 0.0) / max(3.0 * self.n - 3.0, 1.0))
 
     def fit(self, field_strength: float) -> OffsetFit:
         """Least squares on the observable directions: with ``c = (∑ w − ∑ R̄ d) / n`` eliminated,
@@ -268,12 +274,14 @@ class FieldTrust:
         mem.sums.add(obs.world, obs.rotation, math.exp(-obs.duration / mem.window_s))
         if mem.sums.n >= _MIN_BLOCKS:
             fit = mem.sums.fit(mem.norm)
-            if fit.residual_rms > 0.5 * norm_gate * mem.norm:
-                mem.sums = OffsetSums()  # not one field and one offset since the onset: start again from here
+            consistent = 0.5 * norm_gate * mem.norm  # residual RMS of a fit that holds, field units
+            if fit.residual_rms > consistent:
+                # Not one field and one offset since the onset: no offset holds; start again from this block.
+                mem.forget_offset()
                 mem.sums.add(obs.world, obs.rotation, 0.0)
-            elif fit.offset_chi2() >= _OFFSET_CHI2:
+            elif fit.offset_chi2() >= _OFFSET_CHI2 and fit.observable >= 2:
                 mem.offset, mem.offset_cov, mem.offset_observable = fit.offset, fit.offset_cov, fit.observable
-            elif fit.observable >= 2 and mem.offset is None:
+            elif fit.observable >= 2 and mem.offset is None and mem.sums.static_rms() <= 0.5 * consistent:
                 return self._adopt(mem, fit, obs)
         if mem.offset is not None and mem.offset_cov is not None:
             corrected = obs.world - obs.rotation @ mem.offset

@@ -7,6 +7,7 @@ import pytest
 
 from headingkit.conventions import wrap_180
 from headingkit.fusion import HeadingFilter, HeadingResult, estimate
+from headingkit.fusion.field_trust import FieldState
 from headingkit.simulation import SimulatedDrive, simulate
 
 _SETTLE_S = 10.0  # initial convergence (rest at the start) excluded from the error statistics
@@ -109,13 +110,50 @@ def test_drive_without_wheel_speed_degrades_but_stays_bounded(drives: dict[int, 
     """Without speed the vehicle's own acceleration tilts the accelerometer reference (≈ a/g, times tan(dip) ≈ 2.5
     in heading) and the accelerometer bias cannot be told from it (both body-fixed), so it is not learned.
 
-    Measured 0.45–3.16° (seed 0 has long sustained accelerations and braking, 2.4° of inclination error); bound
-    3.5° on the worst drive, a regression bound, and the mean over the five must stay below 1.5° (measured 1.2°).
+    Measured 1.33–2.19° with the cross-validated defaults (mean 1.79°; the earlier, BROAD-tuned filter: 0.45–3.16°,
+    mean 1.2°): the inclination noise that real handheld data want is looser than a road vehicle without speed
+    would like. Bounds: 3.5° on the worst drive, 2.0° on the mean (regression bounds).
     """
     figures = {seed: _rmse(d, _run(d, with_speed=False)) for seed, d in drives.items()}
     print("\nsimulated drives, heading RMSE without wheel speed:", {k: round(v, 2) for k, v in figures.items()})
     assert max(figures.values()) < 3.5
-    assert float(np.mean(list(figures.values()))) < 1.5
+    assert float(np.mean(list(figures.values()))) < 2.0
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_attached_magnet_is_ridden_through_without_recalibration(seed: int) -> None:
+    """A magnet stuck to the sensor for 60 s (0.6 H, sensor axes), the EKF alone: the field is not trusted while it
+    is there, the offset is fitted from the van's turns and removed (sensor-fixed state), and the heading RMSE over
+    the drive stays ≤ 1.0° (measured 0.54–0.67°)."""
+    d = simulate("attached-magnet", seed=seed)
+    res = _run(d)
+    rmse = _rmse(d, res)
+    on = d.mag_disturbed
+    states = np.bincount(res.field_state[on], minlength=5)
+    print(f"\nattached-magnet seed {seed}: heading RMSE {rmse:.2f}°, states while on {states.tolist()}")
+    assert rmse <= 1.0
+    assert states[FieldState.TRUSTED] < 0.05 * on.sum()  # the raw field with the magnet is never trusted
+    fixed = on & (res.field_state == FieldState.SENSOR_FIXED)
+    assert fixed.sum() > 0.2 * on.sum()
+    magnet = d.hard_iron[fixed] - d.errors.hard_iron
+    # The van only yaws: the horizontal (body x, y) part of the magnet's field is what the fit sees.
+    error = np.linalg.norm(res.mag_offset[fixed, :2] - magnet[:, :2], axis=1)
+    assert np.median(error) < 0.1 * d.field.field_strength_ut
+    assert not res.field_state[d.t > d.events[0].t_end_s + 5.0].tolist().count(FieldState.SENSOR_FIXED)
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_magnetic_landmark_is_rejected(seed: int) -> None:
+    """Driving past two fixed magnetic sources beside the road: the field near them is rejected (or caught by the
+    innovation gate), the gyro carries the heading, RMSE ≤ 1.0° (measured 0.35 / 0.49°)."""
+    d = simulate("magnetic-landmark", seed=seed)
+    res = _run(d)
+    rmse = _rmse(d, res)
+    near = d.mag_disturbed
+    print(f"\nmagnetic-landmark seed {seed}: heading RMSE {rmse:.2f}°, rejected near the sources "
+          f"{res.mag_rejected[near].mean():.0%}")  # fmt: skip
+    assert rmse <= 1.0
+    assert res.mag_rejected[near].mean() > 0.5
 
 
 def test_gyro_bias_converges(drive: SimulatedDrive) -> None:
