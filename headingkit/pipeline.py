@@ -29,7 +29,7 @@ from headingkit.fusion.result import HeadingResult
 from headingkit.fusion.settings import FusionSettings
 from headingkit.fusion.wmm import EarthField
 from headingkit.gnss import GnssCourse, GnssFixes
-from headingkit.recal.batch import RecalRun, for_filter, run_with_recalibration
+from headingkit.recal.batch import RecalRun, run_with_recalibration
 from headingkit.recal.events import CalibrationEvent, EventKind, RecalState, calibration_params
 from headingkit.recal.recalibrator import Recalibrator
 from headingkit.recal.residual import CalibrationLike
@@ -201,7 +201,7 @@ class Pipeline:
             persist_path=self.config.calibration_path if self._persist else None,
         )
         # The same object on both sides: run_with_recalibration re-seeds the filter whenever they differ.
-        self._filter = HeadingFilter(self.fusion_settings, calibration=for_filter(self._recalibrator.calibration))
+        self._filter = HeadingFilter(self.fusion_settings, calibration=self._recalibrator.calibration)
         if self.recorder is not None:
             self.recorder.attach_calibration(self._initial_calibration, max(0, round(t0 * 1e9)))
 

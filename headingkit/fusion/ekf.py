@@ -60,19 +60,20 @@ def process_noise(q_attitude: float, q_bias: float, q_acc_bias: float, q_directi
     return np.diag([q_attitude] * 3 + [q_bias] * 3 + [q_acc_bias] * 2 + [q_direction])
 
 
-class ErrorStateEKF(ExtendedKalmanFilter):  # type: ignore[misc]
+class ErrorStateEKF(ExtendedKalmanFilter):
     """filterpy EKF over the 9-state error (module docstring), with a gain-constrained Joseph update."""
 
     def __init__(self) -> None:
         super().__init__(dim_x=DIM_X, dim_z=1)
-        self.x = np.zeros(DIM_X)  # a flat error state (filterpy's default is a column)
+        self.x: FloatArray = np.zeros(DIM_X)  # a flat error state (filterpy's default is a column)
+        self.P: FloatArray = np.eye(DIM_X)
 
     def predict_interval(self, f: FloatArray, q: FloatArray) -> None:
         """filterpy's predict with this interval's ``F`` and ``Q``: ``x = F x``, ``P = F P Fᵀ + Q``."""
         self.F, self.Q = f, q
         self.predict()
 
-    def update_constrained(self, innovation: FloatArray, h: FloatArray, r: FloatArray, frozen: FloatArray) -> None:
+    def update_constrained(self, innovation: FloatArray, h: FloatArray, r: FloatArray, frozen: np.ndarray) -> None:
         """Joseph-form update of a linearised measurement given as its innovation ``y = z − h(x̂)``.
 
         ``K = P Hᵀ S⁻¹`` with ``S = H P Hᵀ + R``, then the gain rows of the ``frozen`` states (bool mask (DIM_X,))
@@ -91,7 +92,7 @@ class ErrorStateEKF(ExtendedKalmanFilter):  # type: ignore[misc]
 
     def innovation_covariance(self, h: FloatArray, r: FloatArray) -> FloatArray:
         """``S = H P Hᵀ + R`` of a measurement (for χ² gates before the update)."""
-        return h @ self.P @ h.T + r  # type: ignore[no-any-return]
+        return h @ self.P @ h.T + r
 
     def inflate(self, i: int, variance: float) -> None:
         """Raise the variance of state ``i`` to at least ``variance`` by scaling its row and column (keeps P ≥ 0)."""

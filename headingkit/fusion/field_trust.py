@@ -19,13 +19,13 @@ these states (:class:`FieldState`):
 
     (``R̄̄``, ``w̄`` the means, ``σ`` the fit's residual RMS), accumulated as sums (:class:`OffsetSums`) and solved
     on the directions the sensor's turning makes observable only. A fit that stops being consistent (residual RMS
-    above half the |B| gate) drops its offset and restarts from the current block. A consistent fit with a significant offset (χ²
-    of ``d`` ≥ 16) whose corrected field ``w − R̄ d`` agrees with the reference makes the field usable again: the
-    heading update then uses the corrected field with its variance increased by what ``Σ_d`` implies for the
-    field's azimuth (for a sensor that turns about one axis only, a vehicle that yaws, only the horizontal field
-    is tested: the unobservable offset along that axis shifts the vertical field, not its azimuth). The offset is
-    kept (and re-tested on each block) while the raw field stays off the reference; it is the hand-off to online
-    recalibration (``HeadingResult.mag_offset``).
+    above half the |B| gate) drops its offset and restarts from the current block. A consistent fit with a
+    significant offset (χ² of ``d`` ≥ 16, two or more directions observed) whose corrected field ``w − R̄ d`` agrees
+    with the reference makes the field usable again: the heading update then uses the corrected field with its
+    variance increased by what ``Σ_d`` implies for the field's azimuth (for a sensor that turns about one axis only,
+    a vehicle that yaws, only the horizontal field is tested: the unobservable offset along that axis shifts the
+    vertical field, not its azimuth). The offset is kept (and re-tested on each block) while the raw field stays off
+    the reference; it is the hand-off to online recalibration (``HeadingResult.mag_offset``).
 ``new world reference``
     A consistent fit *without* a significant offset, over blocks in which the sensor turned enough for the two
     cases to be told apart (at least two observable directions of ``d``) and the world field stayed steady (its

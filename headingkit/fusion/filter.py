@@ -22,10 +22,9 @@ from numpy.typing import ArrayLike
 
 from headingkit.conventions import STANDARD_GRAVITY, FloatArray, unit_quat_to_matrix
 from headingkit.errors import InputError
-from headingkit.fusion import ekf
 from headingkit.fusion import preintegration as pi
 from headingkit.fusion.ekf import DIM_X, N_REPORTED, ErrorStateEKF
-from headingkit.fusion.field_trust import FieldMemory, FieldState, FieldTrust, TrustSettings
+from headingkit.fusion.field_trust import FieldMemory, FieldTrust, TrustSettings
 from headingkit.fusion.result import FIELDS, HeadingResult, HeadingSample
 from headingkit.fusion.settings import FusionSettings
 from headingkit.fusion.tilt import tilt_heading
@@ -192,7 +191,7 @@ class HeadingFilter:
         if self._cal_matrix is None or self._cal_offset is None:
             return mag
         t = self._cal_matrix * (mag - self._cal_offset)[:, None, :]  # t[k, i, j] = M_ij d_kj
-        return (t[..., 0] + t[..., 1]) + t[..., 2]  # type: ignore[no-any-return]
+        return (t[..., 0] + t[..., 1]) + t[..., 2]
 
     # ------------------------------------------------------------------------------------------------- live
     def step(
@@ -353,7 +352,10 @@ class HeadingFilter:
         bias = np.array([b.gyro_bias for b in blocks])[r]
         rot_s = unit_quat_to_matrix(quat_s)
         a_k = pre.cumsum[:, pi.A_MAT].reshape(-1, 3, 3)
-        g_k = np.stack([sum(rot_s[:, i, l, None] * a_k[:, l, :] for l in range(3)) for i in range(3)], axis=1)
+        # G_k = R_s A_k, summed in a fixed order (the same numbers however the samples were split into calls)
+        g_k = rot_s[:, :, 0, None] * a_k[:, None, 0, :]
+        g_k = g_k + rot_s[:, :, 1, None] * a_k[:, None, 1, :]
+        g_k = g_k + rot_s[:, :, 2, None] * a_k[:, None, 2, :]
         delta = -pi.matvec_v(g_k, bias)
         qk = pi.qmul_v(pi.qexp_v(delta), pi.qmul_v(quat_s, pre.prefix))
         qn = np.sqrt(qk[:, 0] * qk[:, 0] + qk[:, 1] * qk[:, 1] + qk[:, 2] * qk[:, 2] + qk[:, 3] * qk[:, 3])
@@ -438,7 +440,7 @@ class _BlockRow:
             nav.gyro_bias.copy(),
             covariance.diagonal()[:N_REPORTED].copy(),
             (outcome.mag_rejected, outcome.acc_rejected, outcome.at_rest),
-            values if innovations else (math.nan,) * 5,  # type: ignore[arg-type]
+            values if innovations else (math.nan,) * 5,
             int(outcome.field_state),
             outcome.mag_offset,
             nav.field_direction,

@@ -60,7 +60,7 @@ def matvec_v(r: FloatArray, v: FloatArray) -> FloatArray:
 
 def norm3_v(v: FloatArray) -> FloatArray:
     """Euclidean norms of (n, 3) vectors, summed in a fixed order."""
-    return np.sqrt(v[:, 0] * v[:, 0] + v[:, 1] * v[:, 1] + v[:, 2] * v[:, 2])  # type: ignore[no-any-return]
+    return np.sqrt(v[:, 0] * v[:, 0] + v[:, 1] * v[:, 1] + v[:, 2] * v[:, 2])
 
 
 def chain_prefixes(

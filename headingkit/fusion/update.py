@@ -482,4 +482,4 @@ def inject(ctx: UpdateContext, q_end: FloatArray) -> None:
 def _unit(q: FloatArray) -> FloatArray:
     """Unit quaternion with w ≥ 0 (elementwise sums: the same numbers as the per-sample path)."""
     n = math.sqrt(float(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3]))
-    return q / (-n if q[0] < 0.0 else n)  # type: ignore[no-any-return]
+    return q / (-n if q[0] < 0.0 else n)

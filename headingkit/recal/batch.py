@@ -18,7 +18,6 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import ArrayLike
 
-from headingkit.fusion.filter import CalibrationLike as FilterCalibration
 from headingkit.fusion.filter import HeadingFilter
 from headingkit.fusion.result import HeadingResult
 from headingkit.fusion.settings import FusionSettings
@@ -70,19 +69,12 @@ class RecalRun:
         return list(_STATE_NAMES[self.state_code].tolist())
 
 
-def for_filter(calibration: CalibrationLike) -> FilterCalibration:
-    """The calibration as the heading filter's type: the same object (the filter only reads what recal's
-    :class:`CalibrationLike` has; its own protocol declares the attributes settable, which mypy holds against a
-    frozen :class:`~headingkit.calibration.Calibration` — the fusion core rewrite drops that)."""
-    return calibration  # type: ignore[return-value]
-
-
 def _swap(filt: HeadingFilter, calibration: CalibrationLike) -> None:
     """Give the filter the new calibration; keep its learned |B| reference when H is unchanged (within 1 %), as
     re-learning it would keep the field rejected for a while right when it has become trustworthy again."""
     old = filt.calibration
     same_h = old is not None and abs(float(calibration.field_strength) / float(old.field_strength) - 1.0) < 0.01
-    filt.set_calibration(for_filter(calibration), reset_reference=not same_h)
+    filt.set_calibration(calibration, reset_reference=not same_h)
 
 
 def run_with_recalibration(
@@ -139,9 +131,9 @@ def run_with_recalibration(
     recal = recalibrator or Recalibrator(
         calibration, settings, earth_field=earth_field, persist_path=persist_path, fitter=fitter
     )
-    filt = heading_filter or HeadingFilter(fusion_settings, calibration=for_filter(recal.calibration))
-    if filt.calibration is not for_filter(recal.calibration):
-        filt.set_calibration(for_filter(recal.calibration))
+    filt = heading_filter or HeadingFilter(fusion_settings, calibration=recal.calibration)
+    if filt.calibration is not recal.calibration:
+        filt.set_calibration(recal.calibration)
     state_code = np.zeros(n, dtype=np.int8)
     forced = np.zeros(n, dtype=bool)
     coverage = np.full(n, np.nan)

@@ -107,7 +107,7 @@ class MagEvent:
         r_hat = r / dist
         # On the axis at the reference distance the field is 2 m / d³ (μ₀/4π absorbed): m = B_ref d³ / 2.
         moment = np.asarray(self.vector_ut) * self.reference_distance_m**3 / 2.0
-        return (3.0 * (r_hat @ moment)[:, None] * r_hat - moment) / dist**3  # type: ignore[no-any-return]
+        return (3.0 * (r_hat @ moment)[:, None] * r_hat - moment) / dist**3
 
 
 def apply_events(

@@ -63,7 +63,7 @@ def test_ten_trials_against_vqf(grid: GridResults, cv: CrossValidation, capsys: 
     names, vqf = grid.names, grid.vqf
     disturbed = [i for i, n in enumerate(names) if is_disturbed(n)]
     with capsys.disabled():
-        print("\ntrial                               in-sample   held-out    VQF online  VQF offline (heading / incl, deg)")
+        print("\ntrial                               in-sample   held-out    VQF online  VQF offline (heading/incl, °)")
         for i, n in enumerate(names):
             a, b, v, o = cv.in_sample[i], cv.held_out[i], vqf[i], grid.vqf_offline[i]
             print(f"{n:35s} {a.heading:5.2f}/{a.inclination:4.2f}  {b.heading:5.2f}/{b.inclination:4.2f}  "
@@ -96,9 +96,7 @@ def test_heading_sigma_is_honest_on_broad(cv: CrossValidation) -> None:
 
 def _rotate_trial(trial: BroadTrial, r_mount: np.ndarray) -> BroadTrial:
     """The same motion seen by a sensor mounted ``r_mount`` (new body ← old body) differently."""
-    return dataclasses.replace(
-        trial, gyr=trial.gyr @ r_mount.T, acc=trial.acc @ r_mount.T, mag=trial.mag @ r_mount.T
-    )
+    return dataclasses.replace(trial, gyr=trial.gyr @ r_mount.T, acc=trial.acc @ r_mount.T, mag=trial.mag @ r_mount.T)
 
 
 @pytest.mark.parametrize(

@@ -9,8 +9,17 @@ import numpy as np
 from headingkit.fusion import FusionSettings, HeadingFilter, HeadingResult, estimate
 from headingkit.simulation import SimulatedDrive
 
-_COMPARED = ("quat", "heading_deg", "true_heading_deg", "heading_sigma_deg", "gyro_bias", "covariance_diag", "mag_offset",
-             "field_direction", "field_state")
+_COMPARED = (
+    "quat",
+    "heading_deg",
+    "true_heading_deg",
+    "heading_sigma_deg",
+    "gyro_bias",
+    "covariance_diag",
+    "mag_offset",
+    "field_direction",
+    "field_state",
+)
 _FLAGS = ("mag_rejected", "acc_rejected", "at_rest", "skipped", "time_gap", "updated")
 
 
