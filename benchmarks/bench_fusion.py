@@ -1,5 +1,7 @@
-"""Offline throughput of the heading pipeline on 10⁶ samples, side by side with vqf.offlineVQF and a bare filterpy
-EKF predict+update loop. Prints figures; asserts nothing about time.
+"""Throughput of ``headingkit.fusion.estimate`` on 10⁶ samples of real data (the ten BROAD development trials,
+repeated) side by side with ``VQF.updateBatch`` and ``vqf.offlineVQF`` in the same run, then on a simulated 200 Hz
+drive of 10⁶ samples (with and without wheel speed), piecewise calls as the live pipeline makes them, and a bare
+filterpy EKF predict+update loop. Prints figures; asserts nothing about time.
 
     python benchmarks/bench_fusion.py [--samples 1000000] [--update-rate-hz 10]
 """
@@ -7,15 +9,53 @@ EKF predict+update loop. Prints figures; asserts nothing about time.
 from __future__ import annotations
 
 import argparse
+import sys
 import time
+from pathlib import Path
 
 import numpy as np
 from filterpy.kalman import ExtendedKalmanFilter
-from vqf import offlineVQF
+from vqf import VQF, offlineVQF
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests" / "fusion"))
+from broad_cv import trial_paths
+from fusion_helpers import load_broad
 
 from headingkit.conventions import R_FRD_FLU
 from headingkit.fusion import FusionSettings, HeadingFilter, estimate
 from headingkit.simulation import SimulatedDrive, simulate
+
+
+def broad_rates(n_target: int, settings: FusionSettings) -> None:
+    """The ten BROAD trials one after the other, repeated until ``n_target`` samples: estimate (wall and CPU) and
+    VQF online and offline on the very same arrays."""
+    trials = [load_broad(p) for p in trial_paths()]
+    rate = trials[0].rate_hz
+    parts: dict[str, list[np.ndarray]] = {k: [] for k in ("gyr", "acc", "mag", "gyr_s", "acc_s", "mag_s")}
+    n = 0
+    while n < n_target:
+        for tr in trials:
+            take = min(tr.t.shape[0], n_target - n)
+            for k in parts:
+                parts[k].append(getattr(tr, k)[:take])
+            n += take
+            if n >= n_target:
+                break
+    arrays = {k: np.ascontiguousarray(np.concatenate(v)) for k, v in parts.items()}
+    t = np.arange(n) / rate
+    start, cpu = time.perf_counter(), time.process_time()
+    estimate(t, arrays["gyr"], arrays["acc"], arrays["mag"], settings=settings)
+    wall, cpu = time.perf_counter() - start, time.process_time() - cpu
+    start = time.perf_counter()
+    VQF(1.0 / rate).updateBatch(arrays["gyr_s"], arrays["acc_s"], arrays["mag_s"])
+    vqf_online = time.perf_counter() - start
+    start = time.perf_counter()
+    offlineVQF(arrays["gyr_s"], arrays["acc_s"], arrays["mag_s"], 1.0 / rate)
+    vqf_offline = time.perf_counter() - start
+    print(f"BROAD data: the ten trials repeated to {n} samples at {rate:.1f} Hz")
+    print(f"{'headingkit estimate':40s} {n / wall:12,.0f} samples/s   ({n / cpu:,.0f} per CPU second)")
+    print(f"{'VQF.updateBatch (C++)':40s} {n / vqf_online:12,.0f} samples/s")
+    print(f"{'vqf.offlineVQF (C++)':40s} {n / vqf_offline:12,.0f} samples/s")
 
 
 def bare_filterpy_rate(n: int) -> float:
@@ -56,12 +96,17 @@ def main() -> None:
     parser.add_argument("--update-rate-hz", type=float, default=10.0)
     args = parser.parse_args()
     rate_hz = 200.0
+    settings = FusionSettings(update_rate_hz=args.update_rate_hz)
+    broad_rates(args.samples, settings)
+    print()
     drive = simulate("drive", duration_s=(args.samples - 1) / rate_hz, rate_hz=rate_hz, seed=0)
     n = drive.t.shape[0]
     cal = drive.calibration_truth()
     mag = cal.apply(drive.mag)
-    settings = FusionSettings(update_rate_hz=args.update_rate_hz)
-    print(f"{n} samples at {rate_hz:.0f} Hz ({n / rate_hz / 3600:.2f} h), updates at {args.update_rate_hz:g} Hz")
+    print(
+        f"simulated drive: {n} samples at {rate_hz:.0f} Hz ({n / rate_hz / 3600:.2f} h), "
+        f"updates at {args.update_rate_hz:g} Hz"
+    )
 
     start, cpu = time.perf_counter(), time.process_time()
     res = estimate(drive.t, drive.gyr, drive.acc, mag, settings=settings)

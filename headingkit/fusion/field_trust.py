@@ -259,15 +259,19 @@ class FieldTrust:
         dip_gate = max(self.s.dip_gate, _GATE_SIGMAS * math.sqrt(mem.dip_scatter_var))
         return norm_gate, dip_gate
 
-    def assess(self, mem: FieldMemory, obs: FieldObservation) -> FieldDecision:
-        """Decide the block's :class:`FieldState` and the field to use; updates ``mem``."""
+    def assess(self, mem: FieldMemory, obs: FieldObservation, raw_allowed: bool = True) -> FieldDecision:
+        """Decide the block's :class:`FieldState` and the field to use; updates ``mem``.
+
+        ``raw_allowed=False``: the caller knows the field is off (a stale calibration during recalibration): it is
+        not trusted as it is, not adopted and not degraded-used; only a fitted sensor-fixed offset may correct it.
+        """
         if math.isnan(mem.norm):
             mem.norm = obs.norm
         if math.isnan(mem.dip):
             mem.dip = dip_of(obs.world)
         norm_gate, dip_gate = self.gates(mem)
         nd, dd = self.deviations(mem, obs.norm, obs.world)
-        if nd <= norm_gate and dd <= dip_gate:
+        if raw_allowed and nd <= norm_gate and dd <= dip_gate:
             mem.forget_offset()
             return FieldDecision(FieldState.TRUSTED, obs.world, 0.0, np.zeros(3), nd, dd)
 
@@ -281,7 +285,9 @@ class FieldTrust:
                 mem.sums.add(obs.world, obs.rotation, 0.0)
             elif fit.offset_chi2() >= _OFFSET_CHI2 and fit.observable >= 2:
                 mem.offset, mem.offset_cov, mem.offset_observable = fit.offset, fit.offset_cov, fit.observable
-            elif fit.observable >= 2 and mem.offset is None and mem.sums.static_rms() <= 0.5 * consistent:
+            elif (
+                raw_allowed and fit.observable >= 2 and mem.offset is None and mem.sums.static_rms() <= 0.5 * consistent
+            ):
                 return self._adopt(mem, fit, obs)
         if mem.offset is not None and mem.offset_cov is not None:
             corrected = obs.world - obs.rotation @ mem.offset
@@ -295,7 +301,7 @@ class FieldTrust:
                 extra = _azimuth_variance(corrected, obs.rotation @ mem.offset_cov @ obs.rotation.T)
                 return FieldDecision(FieldState.SENSOR_FIXED, corrected, extra, mem.offset, nd_c, dd_c)
 
-        if mem.rejected_time >= self.s.max_rejection:
+        if raw_allowed and mem.rejected_time >= self.s.max_rejection:
             inflation = 1.0 + (nd / norm_gate) ** 2 + (dd / dip_gate) ** 2
             return FieldDecision(FieldState.DEGRADED, obs.world, inflation * self.s.noise_var, np.zeros(3), nd, dd)
         return FieldDecision(FieldState.DISTURBED, None, 0.0, np.zeros(3), nd, dd)

@@ -64,6 +64,7 @@ class FilterState:
     magnetic: FieldMemory = field(default_factory=lambda: FieldMemory(window_s=30.0))
     last_outcome: BlockOutcome = field(default_factory=lambda: BlockOutcome(True, True, False))
     last_output: dict[str, Any] | None = None  # outputs of the last processed sample (held over NaN samples)
+    keep_learned: bool = False  # the next initialisation keeps the biases and β (HeadingFilter.restart_attitude)
 
     @property
     def bias(self) -> FloatArray:
@@ -85,6 +86,7 @@ class FilterState:
             magnetic=self.magnetic.copy(),
             last_outcome=self.last_outcome,
             last_output=None if self.last_output is None else _copy_held(self.last_output),
+            keep_learned=self.keep_learned,
         )
 
 
@@ -177,15 +179,15 @@ class HeadingFilter:
         have moved), keeping what was learned about the sensors: gyro and accelerometer bias, the field reference."""
         old = self._state
         fresh = self._fresh_state()
-        fresh.nav.gyro_bias = old.nav.gyro_bias.copy()
-        fresh.nav.acc_bias = old.nav.acc_bias.copy()
+        fresh.nav = old.nav.copy()  # its attitude is replaced at initialisation; biases and β are kept
+        fresh.covariance = old.covariance.copy()
+        fresh.keep_learned = True
         keep = old.magnetic.copy()
         keep.forget_offset()
         keep.rejected_time = 0.0
         keep.reacquire = False
         fresh.magnetic = keep
         self._state = fresh
-        self._keep_biases = True
 
     def _calibrate(self, mag: FloatArray) -> FloatArray:
         if self._cal_matrix is None or self._cal_offset is None:
@@ -254,7 +256,7 @@ class HeadingFilter:
             a_clean = a if a_fin.all() else np.nan_to_num(a)
             m_clean = m if m_fin.all() else np.nan_to_num(m)
             acc_ok = valid & a_fin & (pi.norm3_v(a_clean) > 0.0)
-            mag_ok = valid & m_fin & ~hint
+            mag_ok = valid & m_fin
             # |NaN| ≥ x is False, as is 0 ≥ x for the NaN→0 of nan_to_num; ±inf compares like its finite stand-in.
             mag_ok &= ~(np.abs(m_raw) >= 0.999 * s.mag_range).any(axis=1)
             mag_ok &= pi.norm3_v(m_clean) >= s.mag_min_norm
@@ -292,15 +294,18 @@ class HeadingFilter:
         st, s = self._state, self.settings
         st.initialized = True
         st.nav.quat = np.asarray(tilt_heading(acc, mag).quat, dtype=float)
-        st.nav.field_direction = 0.0
-        if not getattr(self, "_keep_biases", False):
-            st.nav.gyro_bias = np.zeros(3)
-            st.nav.acc_bias = np.array([s.acc_bias_x_mps2, s.acc_bias_y_mps2], dtype=float)
-        self._keep_biases = False
         sigmas = [math.radians(s.init_tilt_sigma_deg)] * 2 + [math.radians(s.init_heading_sigma_deg)]
         sigmas += [math.radians(s.gyro_bias_sigma_dps)] * 3 + [s.acc_bias_sigma_mps2] * 2
         sigmas += [math.radians(s.mag_direction_sigma_deg)]
-        st.covariance = np.diag(np.square(sigmas))
+        fresh = np.diag(np.square(sigmas))
+        if st.keep_learned:  # a restart: the sensor biases and β (and their covariance) carry on, the attitude not
+            fresh[3:, 3:] = st.covariance[3:, 3:]
+            st.keep_learned = False
+        else:
+            st.nav.gyro_bias = np.zeros(3)
+            st.nav.acc_bias = np.array([s.acc_bias_x_mps2, s.acc_bias_y_mps2], dtype=float)
+            st.nav.field_direction = 0.0
+        st.covariance = fresh
         st.carry = pi.BlockCarry(
             float(t0), math.floor(t0 * self._coef.rate_hz), 0, 0, pi.IDENTITY.copy(), np.zeros(pi.N_FEATURES)
         )
@@ -479,7 +484,9 @@ def estimate(
         mag: (N, 3) magnetic field, body FRD: calibrated, or raw when ``calibration`` is given.
         calibration: applied to ``mag`` first (``rotation @ soft_iron @ (raw − hard_iron)``).
         settings: :class:`FusionSettings` (defaults if None).
-        mag_rejected_hint: (N,) bool, treat these samples' field as disturbed.
+        mag_rejected_hint: (N,) bool, the caller knows these samples' field is off the reference (e.g. the
+            calibration is stale while online recalibration collects): a block with any of them is never trusted
+            as it is; a sensor-fixed offset fitted from the sensor's turning may still correct it.
         speed_mps: (N,) forward speed along body x, m/s (e.g. wheel speed from CAN; NaN where unknown). A road
             vehicle's own acceleration ``[v̇, v ω_z, −v ω_y]`` is then removed from the accelerometer before it
             is used for inclination, which otherwise tilts by ~a/g during speed changes and turns. Blocks so

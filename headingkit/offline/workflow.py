@@ -211,7 +211,13 @@ def _check_turns(drive: DriveData, gyr: FloatArray, acc: FloatArray, model: str)
     """Refuse early, with the reason a person can act on, when a ground vehicle did not turn enough."""
     if model in ("offset", "diag", "full") or drive.t.size < 2:
         return
-    tilt = np.degrees(np.arctan2(np.hypot(acc[:, 0], acc[:, 1]), -acc[:, 2]))
+    att = drive.attitude
+    if att is not None and np.isfinite(att.roll_deg).any():
+        # the attitude's tilt: the raw accelerometer's also holds the vehicle's own acceleration (a turn at speed)
+        tilt = np.degrees(np.arccos(np.cos(np.radians(att.roll_deg)) * np.cos(np.radians(att.pitch_deg))))
+        tilt = tilt[np.isfinite(tilt)]
+    else:
+        tilt = np.degrees(np.arctan2(np.hypot(acc[:, 0], acc[:, 1]), -acc[:, 2]))
     if np.percentile(np.abs(tilt), 95) > 15.0:
         return  # tumbled / tilted data: the fit's own coverage gates apply
     turned = _heading_range_deg(drive, gyr)

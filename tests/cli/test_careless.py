@@ -6,6 +6,7 @@ from __future__ import annotations
 import csv
 import json
 import os
+import re
 import stat
 import tomllib
 from pathlib import Path
@@ -117,7 +118,10 @@ def test_2_a_calibration_in_the_wrong_units_is_refused_by_config_check_and_run(t
     assert check.returncode == 2 and "ok" not in check.stdout
     _no_traceback(check)
     text = _plain(check.stderr)
-    assert "WMM field 50.10 µT" in text and "look like G" in text and "--units G" in text
+    # WMM's figure for today (the field changes by ~0.01 µT a week: the date is the run's)
+    wmm = re.search(r"WMM field (\d+\.\d\d) µT", text)
+    assert wmm is not None and abs(float(wmm.group(1)) - 50.1) < 0.2, text
+    assert "look like G" in text and "--units G" in text
     run = cli("run", "--simulate", "--vehicle", str(vehicle), "--duration", "5")
     assert run.returncode == 2 and _plain(run.stderr) == text  # the same check, the same words
     assert not (tmp_path / "v" / "logs").exists()  # refused before anything was recorded

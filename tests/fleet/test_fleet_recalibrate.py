@@ -25,7 +25,7 @@ ISSUE_BOUND_DEG = 0.5  # heading RMSE vs truth on the drifted van's later logs, 
 # new calibration may add at most 0.1° to it; over all samples of the three logs the bound holds with the start in.
 CONVERGENCE_S = 10.0
 CALIBRATION_MARGIN_DEG = 0.1
-STALE_AT_LEAST_DEG = 5.0  # the stale calibration really is stale on those logs (measured 23–25° on replay)
+STALE_HARD_IRON = 0.15  # of H: the stale calibration really is stale on those logs (the demo moves it by 20 % of H)
 
 
 def _without_times(summary: dict[str, Any]) -> dict[str, Any]:
@@ -108,7 +108,9 @@ def test_new_calibration_fixes_the_later_logs(fleet: Fleet, recalibrated_none: P
         )
         assert rmse["new"] <= ISSUE_BOUND_DEG
         assert rmse["new"] <= rmse["ideal"] + CALIBRATION_MARGIN_DEG
-        assert rmse["stale"] >= STALE_AT_LEAST_DEG
+        # (The EKF now rides much of a stale hard iron as a sensor-fixed offset, so the stale heading is no longer
+        # what shows the staleness: the calibration itself does.)
+        assert np.linalg.norm(stale.hard_iron - ideal.hard_iron) >= STALE_HARD_IRON * stale.field_strength
     overall = float(np.sqrt(squares / count))
     print(f"van-b logs 4-6 with the new calibration, every sample: heading RMSE vs truth {overall:.3f}°")
     assert overall <= ISSUE_BOUND_DEG

@@ -4,8 +4,10 @@ Used by ``tests/fusion/test_broad.py`` (which asserts the issue's bounds) and ``
 prints the tables). Nothing here knows a trial by name: every trial gets the same settings, and the settings are
 chosen by one rule from :data:`GRID`:
 
-    among the grid's settings whose mean inclination RMSE over the scored trials is at most VQF's + 0.1°, the one
-    with the lowest mean heading RMSE (if none qualifies, the lowest heading + inclination).
+    among the grid's settings whose mean inclination RMSE over the scored trials is at most VQF's + 0.1° and whose
+    worst trial is at most 1.2 × VQF's heading RMSE (floor 1°; the issue's bound is 1.3, kept with a margin so that
+    a trial not scored does not cross it), the one with the lowest mean heading RMSE (if none qualifies, the lowest
+    heading + inclination).
 
 *In sample* applies the rule to all ten trials; the chosen settings are the shipped defaults (a test checks it).
 *Leave one out* applies it to nine and scores the tenth with the result, for each trial in turn: the figure to
@@ -37,6 +39,7 @@ GRID: dict[str, tuple[float, ...]] = {
     "mag_direction_sigma_deg": (0.7, 1.5),
 }
 INCLINATION_MARGIN_DEG = 0.1
+WORST_RATIO = 1.2
 
 
 def trial_paths() -> list[Path]:
@@ -129,7 +132,10 @@ def choose(results: GridResults, trials: Sequence[int]) -> int:
         (float(np.mean([s[i].heading for i in trials])), float(np.mean([s[i].inclination for i in trials])))
         for s in results.scores
     ]
-    ok = [k for k, (_, incl) in enumerate(means) if incl <= vqf_incl + INCLINATION_MARGIN_DEG]
+    worst = [max(s[i].heading / max(results.vqf[i].heading, 1.0) for i in trials) for s in results.scores]
+    ok = [
+        k for k, (_, incl) in enumerate(means) if incl <= vqf_incl + INCLINATION_MARGIN_DEG and worst[k] <= WORST_RATIO
+    ]
     if ok:
         return min(ok, key=lambda k: means[k][0])
     return min(range(len(means)), key=lambda k: means[k][0] + means[k][1])

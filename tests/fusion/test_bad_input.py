@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from headingkit.errors import InputError
-from headingkit.fusion import FusionSettings, HeadingFilter, estimate
+from headingkit.fusion import FusionSettings, HeadingFilter, estimate, tilt_heading
 from headingkit.simulation import SimulatedDrive
 
 
@@ -90,3 +90,22 @@ def test_step_wrong_shape_is_an_input_error() -> None:
 def test_no_usable_sample_leaves_filter_uninitialised() -> None:
     res = estimate(np.arange(5.0), np.zeros((5, 3)), np.zeros((5, 3)), np.zeros((5, 3)))
     assert res.skipped.all() and np.isnan(res.quat).all()
+
+
+def test_restart_attitude_keeps_what_was_learned_of_the_sensors(short_drive: SimulatedDrive) -> None:
+    """After a long IMU gap the attitude is acquired afresh from the next sample; the gyro bias (and β, the field
+    reference) carry on, and the heading is right again from the first samples."""
+    t, g, a, m = _arrays(short_drive, n=5000)
+    f = HeadingFilter()
+    f.process(t[:3000], g[:3000], a[:3000], m[:3000])
+    learned = f.state
+    f.restart_attitude()
+    s = f.step(t[4000], g[4000], a[4000], m[4000])
+    after = f.state
+    np.testing.assert_array_equal(after.bias, learned.bias)
+    assert after.nav.field_direction == learned.nav.field_direction
+    assert after.magnetic.norm == learned.magnetic.norm
+    assert not after.keep_learned  # used once
+    # the attitude is the new sample's own tilt-compensated one (not the old one integrated on)
+    expected = tilt_heading(a[4000], m[4000])
+    np.testing.assert_allclose(s.quat, expected.quat, atol=1e-12)
