@@ -84,7 +84,7 @@ def _integrate_positions(carried: FloatArray, velocity: FloatArray, has_before: 
     Sequential sums (``np.cumsum``), so ranges of any size give the same numbers as the drive at once."""
     steps = 0.5 * (velocity[1:] + velocity[:-1]) / rate_hz
     first = carried if has_before else np.zeros(3)
-    return np.cumsum(np.vstack([first[None, :], steps]), axis=0)  # type: ignore[no-any-return]
+    return np.cumsum(np.vstack([first[None, :], steps]), axis=0)
 
 
 def path_positions(motion: Motion, n: int, rate_hz: float, samples: list[int]) -> list[tuple[FloatArray, FloatArray]]:
