@@ -101,6 +101,12 @@ def main() -> None:
         f"  per-block time, 99th percentile: second tenth {p99_start:.2f} ms, last tenth {p99_end:.2f} ms "
         f"({100 * (p99_end / p99_start - 1):+.1f} %)"
     )
+    tenths = np.array_split(times, 10)
+    per_tenth = (f"{np.percentile(x, 99) * 1e3:.1f}/{np.median(x) * 1e3:.1f}" for x in tenths if x.size)
+    print("  per tenth, 99th percentile / median (ms): " + ", ".join(per_tenth))
+    frames = outcome.summary.source_status
+    print(f"  notifier queue: high-water mark {frames.get('max_queued_frames', 0)} of {frames.get('queue_limit', 0)} "
+          "frames (unpaced, the emitter waits for room: a full queue is the back-pressure)")  # fmt: skip
     print("  goal (issue 19): start and end within 10 % of each other")
 
 

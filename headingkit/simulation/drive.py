@@ -25,7 +25,8 @@ class SimulatedDrive:
     identity. Gyro sample k is the body rate over ``(t_{k−1}, t_k]`` (see :mod:`headingkit.simulation.kinematics`).
 
     Attributes:
-        t: (N,) sample times, s, starting at 0.
+        t: (N,) sample times, s, starting at 0 (a piece of a :class:`~headingkit.simulation.DriveStream`, or a
+            :meth:`slice`: at its first sample's vehicle time).
         gyr: (N,3) gyro, rad/s (true rate + bias + noise).
         acc: (N,3) accelerometer specific force, m/s² (level at rest ≈ [0, 0, −9.81]).
         mag: (N,3) raw (distorted) magnetometer, µT.
