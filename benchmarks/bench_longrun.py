@@ -67,7 +67,7 @@ def main() -> None:
                 rss.append(_status_mb())
             if len(block_s) % tenth_blocks == 0:
                 print(f"  … {len(block_s) / tenth_blocks * 10:.0f} % after {time.perf_counter() - t0:.0f} s, "
-                      f"RSS {rss[-1]:.0f} MB", file=sys.stderr, flush=True)  # fmt: skip
+                      f"RSS {_status_mb():.0f} MB", file=sys.stderr, flush=True)  # fmt: skip
             return out
 
         pipeline.process_samples = timed
