@@ -62,7 +62,7 @@ class FusionSettings:
             cross-validation on the ten BROAD development trials; VQF's magnetometer time constant is as slow).
         mag_direction_sigma_deg: 1σ of the local field direction β (how far the field the sensor sees may point
             from the reference north: nearby steel, residual calibration error), deg. Bounds how well the
-            magnetometer alone can know the heading, and so keeps the heading σ honest. Default 0.7.
+            magnetometer alone can know the heading, and so keeps the heading σ honest. Default 1.5.
         mag_direction_tau_s: correlation time of β, s. Default 30.
         mag_norm_gate: floor of the |B| gate, as a fraction of the reference (the gate is the larger of this and 4σ
             of the trusted scatter). Default 0.12.
@@ -124,7 +124,7 @@ class FusionSettings:
     acc_bias_x_mps2: float = 0.0
     acc_bias_y_mps2: float = 0.0
     mag_noise_deg: float = 12.0
-    mag_direction_sigma_deg: float = 0.7
+    mag_direction_sigma_deg: float = 1.5
     mag_direction_tau_s: float = 30.0
     mag_norm_gate: float = 0.12
     mag_dip_gate_deg: float = 8.0

@@ -3,7 +3,7 @@
 :func:`update_block` runs, in order:
 
 1. :func:`propagate` — the nominal attitude to the block end, ``q_end = Exp(−G b̂) ⊗ q_s ⊗ P`` with
-   ``G = R_s ∑ R(P_k) dt_k``, and filterpy's covariance predict with ``F``, ``Q`` of :mod:`headingkit.fusion.ekf`;
+   ``G = R_s ∑ R(P_k) dt_k``, the field direction's mean ``β̂ ← φ β̂``, and filterpy's covariance predict with ``F``, ``Q`` of :mod:`headingkit.fusion.ekf`;
 2. :func:`detect_rest` — the vehicle stands still (gyro and accelerometer quiet for ``rest_min_s``);
 3. :func:`accelerometer_update` — inclination from the low-passed world-frame specific force, and at rest the gyro
    bias (the mean rate is the bias);
@@ -230,6 +230,7 @@ def propagate(kf: ErrorStateEKF, c: Coefficients, nav: NavState, sums: FloatArra
     duration, gap = float(sums[pi.DT]), float(sums[pi.GAP])
     elapsed = duration + gap
     decay = math.exp(-elapsed / c.direction_tau)
+    nav.field_direction *= decay  # the Gauss–Markov mean: β decays towards 0 between measurements
     q = ekf.process_noise(
         q_attitude=c.gyro_var * duration + c.scale_var * float(sums[pi.W2DT]) + c.gap_var_rate * gap * gap,
         q_bias=c.bias_walk_var * elapsed,

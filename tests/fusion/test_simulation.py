@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from headingkit.conventions import wrap_180
-from headingkit.fusion import HeadingFilter, HeadingResult, estimate
+from headingkit.fusion import FusionSettings, HeadingFilter, HeadingResult, estimate
 from headingkit.fusion.field_trust import FieldState
 from headingkit.simulation import SimulatedDrive, simulate
 
@@ -197,3 +197,17 @@ def test_true_heading_uses_wmm_declination_at_the_location(short_drive: Simulate
     np.testing.assert_allclose(offset, d.field.declination_deg, atol=1e-9)
     err = wrap_180(res.true_heading_deg - d.true_heading_deg)[d.t > _SETTLE_S]
     assert np.sqrt(np.mean(err**2)) < 1.0  # true heading as good as magnetic (same error budget as above)
+
+
+def test_long_drive_does_not_drift() -> None:
+    """A 15-minute drive with wheel speed: the heading stays within the short drives' accuracy all along, and the
+    estimated field direction β stays inside its prior (its Gauss–Markov mean decays between measurements; were it
+    a random walk, a slow gyro-bias error would pull β and the heading with it, ≈ 1.8° after 20 minutes)."""
+    d = simulate("drive", duration_s=900.0, seed=0)
+    res = _run(d)
+    err = _heading_error(d, res)[d.t > _SETTLE_S]
+    rmse = float(np.sqrt(np.mean(err**2)))
+    beta = np.degrees(np.abs(res.field_direction))
+    print(f"\n900 s drive: heading RMSE {rmse:.2f}° (max {np.abs(err).max():.2f}°), |β| max {beta.max():.2f}°")
+    assert rmse <= 0.5
+    assert beta.max() <= 3.0 * FusionSettings().mag_direction_sigma_deg
