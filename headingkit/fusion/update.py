@@ -3,7 +3,8 @@
 :func:`update_block` runs, in order:
 
 1. :func:`propagate` — the nominal attitude to the block end, ``q_end = Exp(−G b̂) ⊗ q_s ⊗ P`` with
-   ``G = R_s ∑ R(P_k) dt_k``, the field direction's mean ``β̂ ← φ β̂``, and filterpy's covariance predict with ``F``, ``Q`` of :mod:`headingkit.fusion.ekf`;
+   ``G = R_s ∑ R(P_k) dt_k``, the field direction's mean ``β̂ ← φ β̂``, and filterpy's covariance predict with
+   ``F``, ``Q`` of :mod:`headingkit.fusion.ekf`;
 2. :func:`detect_rest` — the vehicle stands still (gyro and accelerometer quiet for ``rest_min_s``);
 3. :func:`accelerometer_update` — inclination from the low-passed world-frame specific force, and at rest the gyro
    bias (the mean rate is the bias);
