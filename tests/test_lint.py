@@ -102,10 +102,7 @@ MAX_BODY_LINES = 120
 """Longest function body anywhere, lines (signature and docstring not counted)."""
 MAX_COMMAND_BODY_LINES = 60
 """Longest function body in ``headingkit/commands/`` (commands parse, call and report)."""
-EXEMPT = {
-    # The fusion core is being rewritten (the heading-generalisation issue); its author removes these on landing.
-    "headingkit/fusion/update.py:update_block",
-}
+EXEMPT: set[str] = set()  # no function is exempt
 
 
 Definition = ast.FunctionDef | ast.AsyncFunctionDef | ast.ClassDef
