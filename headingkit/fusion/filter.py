@@ -28,7 +28,15 @@ from headingkit.fusion.field_trust import FieldMemory, FieldTrust, TrustSettings
 from headingkit.fusion.result import FIELDS, HeadingResult, HeadingSample
 from headingkit.fusion.settings import FusionSettings
 from headingkit.fusion.tilt import tilt_heading
-from headingkit.fusion.update import AccMemory, BlockOutcome, Coefficients, NavState, UpdateContext, update_block
+from headingkit.fusion.update import (
+    AccMemory,
+    BlockOutcome,
+    BlockRecorder,
+    Coefficients,
+    NavState,
+    UpdateContext,
+    update_block,
+)
 
 _BATCH_PIECE = 4096  # samples per process() call in estimate(): bounds the preintegration grid's memory
 
@@ -112,6 +120,8 @@ class HeadingFilter:
         settings: filter settings (defaults if None).
         calibration: magnetometer calibration; when given, ``mag`` passed in is raw and calibrated here.
         state: a :class:`FilterState` to continue from (e.g. ``other.state``).
+        recorder: told every update's covariances, transition and correction (the smoother's forward pass; the
+            filter's outputs are the same with or without one).
     """
 
     def __init__(
@@ -120,6 +130,7 @@ class HeadingFilter:
         *,
         calibration: CalibrationLike | None = None,
         state: FilterState | None = None,
+        recorder: BlockRecorder | None = None,
     ) -> None:
         self.settings = settings if settings is not None else FusionSettings()
         self._coef = Coefficients.from_settings(self.settings)
@@ -127,6 +138,7 @@ class HeadingFilter:
         self.declination_rad = self.settings.declination_rad()
         self._earth = self.settings.earth_field()
         self._kf = ErrorStateEKF()
+        self.recorder = recorder
         self._state = state.copy() if state is not None else self._fresh_state()
         self._cal_matrix: FloatArray | None = None
         self._cal_offset: FloatArray | None = None
@@ -339,7 +351,7 @@ class HeadingFilter:
         # Row 0 is the block that was open before this call: its samples use the state as it was.
         blocks = [_BlockRow.of(st.nav, st.covariance, st.last_outcome, innovations=False)]
         for r in range(pre.row_sums.shape[0] - 1):
-            outcome = update_block(ctx, pre.row_sums[r], pre.row_prefix[r], False)
+            outcome = update_block(ctx, pre.row_sums[r], pre.row_prefix[r], False, self.recorder)
             blocks.append(_BlockRow.of(ctx.nav, self._kf.P, outcome, innovations=True))
             st.last_outcome = outcome
         st.nav = ctx.nav
@@ -474,6 +486,7 @@ def estimate(
     mag_rejected_hint: ArrayLike | None = None,
     speed_mps: ArrayLike | None = None,
     state: FilterState | None = None,
+    recorder: BlockRecorder | None = None,
 ) -> HeadingResult:
     """Heading over a whole recording (batch); the same numbers as :meth:`HeadingFilter.step` sample by sample.
 
@@ -493,11 +506,12 @@ def estimate(
             compensated also learn the horizontal accelerometer bias (``state.acc_bias``), use the tighter
             ``acc_speed_noise_deg``/``acc_speed_lowpass_s``, and count as rest only below ``rest_speed_mps``.
         state: continue from a :class:`FilterState` (e.g. ``HeadingFilter.state`` of an earlier run).
+        recorder: told what every update did (see :class:`HeadingFilter`; used by :func:`~.smoother.smooth`).
 
     Raises:
         InputError: arrays of the wrong shape.
     """
-    filt = HeadingFilter(settings, calibration=calibration, state=state)
+    filt = HeadingFilter(settings, calibration=calibration, state=state, recorder=recorder)
     t_arr = np.asarray(t, dtype=float)
     if t_arr.ndim != 1:
         raise InputError(f"t must have shape (N,), got {t_arr.shape}")

@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Protocol
 
 import numpy as np
 
@@ -202,13 +203,35 @@ class UpdateContext:
     magnetic: FieldMemory
 
 
-def update_block(ctx: UpdateContext, sums: FloatArray, prefix: FloatArray, force_mag_rejected: bool) -> BlockOutcome:
-    """Finish one block (module docstring); ``ctx.nav``, its memories and ``ctx.kf.P`` are updated in place."""
+class BlockRecorder(Protocol):
+    """Receives what each update did to the error state (the smoother's forward pass, :mod:`.smoother`)."""
+
+    def record(self, prior: FloatArray, transition: FloatArray, correction: FloatArray, posterior: FloatArray) -> None:
+        """``P⁻`` (after the predict, before the updates), ``F`` of the block, the error ``x`` injected into the
+        nominal state and ``P⁺`` (after the updates); the arrays are the filter's own: copy what is kept."""
+
+
+def update_block(
+    ctx: UpdateContext,
+    sums: FloatArray,
+    prefix: FloatArray,
+    force_mag_rejected: bool,
+    recorder: BlockRecorder | None = None,
+) -> BlockOutcome:
+    """Finish one block (module docstring); ``ctx.nav``, its memories and ``ctx.kf.P`` are updated in place.
+
+    A ``recorder`` is told the block's prior and posterior covariance, transition and injected correction; it
+    changes nothing, so the filter's numbers are the same with or without one.
+    """
     prop = propagate(ctx.kf, ctx.coef, ctx.nav, sums, prefix)
+    prior = ctx.kf.P.copy() if recorder is not None else None
     at_rest = detect_rest(ctx, prop)
     acc_rejected, acc_innovation = accelerometer_update(ctx, prop, at_rest)
     mag = magnetometer_update(ctx, prop, force_mag_rejected)
+    correction = ctx.kf.x.copy()
     inject(ctx, prop.q_end)
+    if recorder is not None and prior is not None:
+        recorder.record(prior, ctx.kf.F, correction, ctx.kf.P)
     return BlockOutcome(
         mag_rejected=mag.mag_rejected,
         acc_rejected=acc_rejected,
