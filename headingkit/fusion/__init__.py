@@ -1,4 +1,4 @@
-"""headingkit.fusion: tilt-compensated heading, WMM declination and the error-state EKF (filterpy).
+"""headingkit.fusion: tilt-compensated heading, WMM declination, the error-state EKF (filterpy) and its smoother.
 
 Conventions (see :mod:`headingkit.conventions`): body FRD, world NED, heading clockwise from north in [0, 360),
 quaternions w-first body → world. Units: s, rad/s, m/s² specific force, field in the calibration's units.
@@ -17,6 +17,7 @@ if TYPE_CHECKING:
     from headingkit.fusion.filter import FilterState, HeadingFilter, estimate
     from headingkit.fusion.result import HeadingResult, HeadingSample
     from headingkit.fusion.settings import FusionSettings
+    from headingkit.fusion.smoother import smooth
     from headingkit.fusion.tilt import TiltHeading, roll_pitch, tilt_heading
     from headingkit.fusion.wmm import EarthField, earth_field
 
@@ -29,6 +30,7 @@ __getattr__ = lazy_exports(
         "HeadingResult": "result",
         "HeadingSample": "result",
         "FusionSettings": "settings",
+        "smooth": "smoother",
         "TiltHeading": "tilt",
         "roll_pitch": "tilt",
         "tilt_heading": "tilt",
@@ -48,5 +50,6 @@ __all__ = [
     "earth_field",
     "estimate",
     "roll_pitch",
+    "smooth",
     "tilt_heading",
 ]

@@ -107,7 +107,7 @@ def smoother_gain(posterior: FloatArray, transition: FloatArray, next_prior: Flo
     prior = next_prior.copy()
     fixed = np.flatnonzero(prior.diagonal() <= 0.0)
     prior[fixed, fixed] = 1.0
-    return np.linalg.solve(prior, transition @ posterior).T  # type: ignore[no-any-return]
+    return np.asarray(np.linalg.solve(prior, transition @ posterior).T, dtype=float)
 
 
 def smooth(
@@ -129,15 +129,32 @@ def smooth(
     Raises:
         InputError: arrays of the wrong shape (as :func:`~headingkit.fusion.filter.estimate`).
     """
+    return forward_and_smoothed(
+        t, gyr, acc, mag, calibration=calibration, settings=settings, mag_rejected_hint=mag_rejected_hint,
+        speed_mps=speed_mps,
+    )[1]  # fmt: skip
+
+
+def forward_and_smoothed(
+    t: ArrayLike,
+    gyr: ArrayLike,
+    acc: ArrayLike,
+    mag: ArrayLike,
+    *,
+    calibration: CalibrationLike | None = None,
+    settings: FusionSettings | None = None,
+    mag_rejected_hint: ArrayLike | None = None,
+    speed_mps: ArrayLike | None = None,
+) -> tuple[HeadingResult, HeadingResult]:
+    """:func:`smooth` that also returns the forward pass it ran (``estimate``'s result): ``(forward, smoothed)``."""
     s = settings if settings is not None else FusionSettings()
-    duration = _span_s(t)
-    trace = BlockTrace(capacity=int(duration * s.update_rate_hz) + 16)
+    trace = BlockTrace(capacity=int(_span_s(t) * s.update_rate_hz) + 16)
     forward = estimate(
         t, gyr, acc, mag, calibration=calibration, settings=s, mag_rejected_hint=mag_rejected_hint,
         speed_mps=speed_mps, recorder=trace,
     )  # fmt: skip
     dx, var = backward_pass(trace)
-    return apply_corrections(forward, trace, dx, var, s.declination_rad())
+    return forward, apply_corrections(forward, trace, dx, var, s.declination_rad())
 
 
 def _span_s(t: ArrayLike) -> float:
@@ -177,4 +194,3 @@ def apply_corrections(
     arrays |= {"quat": quat, "gyro_bias": gyro_bias, "field_direction": field_direction, "covariance_diag": cov}
     result = HeadingResult.from_arrays(arrays, declination_rad)
     return dataclasses.replace(result, final_state=forward.final_state)
-

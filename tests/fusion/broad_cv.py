@@ -27,7 +27,8 @@ import numpy as np
 from fusion_helpers import BroadTrial, broad_errors_deg, load_broad, q_nb_to_sensor_enu
 
 from headingkit.conventions import quat_conjugate, quat_multiply
-from headingkit.fusion import FusionSettings, estimate
+from headingkit.fusion import FusionSettings, HeadingResult, estimate
+from headingkit.fusion.smoother import forward_and_smoothed
 
 SHARED_DATA = Path(__file__).resolve().parents[3] / "shared" / "data"
 TRIAL_DIRS = (SHARED_DATA / "broad", SHARED_DATA / "broad-more")
@@ -71,6 +72,17 @@ def heading_error_deg(q_est_enu: np.ndarray, q_ref_enu: np.ndarray) -> np.ndarra
 
 def score_headingkit(trial: BroadTrial, overrides: dict[str, float] | None = None) -> Score:
     res = estimate(trial.t, trial.gyr, trial.acc, trial.mag, settings=FusionSettings(**(overrides or {})))
+    return score_result(trial, res)
+
+
+def score_smoothed(trial: BroadTrial) -> tuple[Score, Score]:
+    """The defaults' forward filter and the smoother over it (one forward pass): ``(forward, smoothed)``."""
+    forward, smoothed = forward_and_smoothed(trial.t, trial.gyr, trial.acc, trial.mag)
+    return score_result(trial, forward), score_result(trial, smoothed)
+
+
+def score_result(trial: BroadTrial, res: HeadingResult) -> Score:
+    """The BROAD figures of one headingkit result on its trial."""
     q = q_nb_to_sensor_enu(res.quat)
     _, heading, inclination = broad_errors_deg(q, trial.ref_enu, trial.movement)
     err = np.abs(heading_error_deg(q, trial.ref_enu))
@@ -94,6 +106,12 @@ def score_vqf(trial: BroadTrial, *, offline: bool) -> Score:
 def _grid_job(args: tuple[Path, dict[str, float]]) -> Score:
     path, overrides = args
     return score_headingkit(load_broad(path), overrides)
+
+
+def smoothed_job(path: Path) -> tuple[Score, Score, Score]:
+    """One trial's forward, smoothed and offline-VQF scores (for a process pool)."""
+    trial = load_broad(path)
+    return (*score_smoothed(trial), score_vqf(trial, offline=True))
 
 
 def _vqf_job(args: tuple[Path, bool]) -> Score:
