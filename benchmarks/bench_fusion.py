@@ -1,15 +1,21 @@
 """Throughput of ``headingkit.fusion.estimate`` on 10⁶ samples of real data (the ten BROAD development trials,
 repeated) side by side with ``VQF.updateBatch`` and ``vqf.offlineVQF`` in the same run, then on a simulated 200 Hz
 drive of 10⁶ samples (with and without wheel speed), piecewise calls as the live pipeline makes them, and a bare
-filterpy EKF predict+update loop. Prints figures; asserts nothing about time.
+filterpy EKF predict+update loop, and ``smooth`` (forward filter + backward RTS pass) beside ``vqf.offlineVQF``:
+samples/s and the peak memory of a fresh process that loads the arrays and smooths them (also for one hour at
+200 Hz). Prints figures; asserts nothing about time or memory.
 
-    python benchmarks/bench_fusion.py [--samples 1000000] [--update-rate-hz 10]
+    python benchmarks/bench_fusion.py [--samples 1000000] [--update-rate-hz 10] [--only-smooth]
 """
 
 from __future__ import annotations
 
 import argparse
+import concurrent.futures
+import multiprocessing
+import resource
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -22,7 +28,7 @@ from broad_cv import trial_paths
 from fusion_helpers import load_broad
 
 from headingkit.conventions import R_FRD_FLU
-from headingkit.fusion import FusionSettings, HeadingFilter, estimate
+from headingkit.fusion import FusionSettings, HeadingFilter, estimate, smooth
 from headingkit.simulation import SimulatedDrive, simulate
 
 
@@ -90,15 +96,71 @@ def piecewise_rate(
     return n / (time.perf_counter() - start)
 
 
+def _peak_rss_mb() -> float:
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0  # Linux: kB
+
+
+def _fresh_process_job(what: str, path: Path, n: int, update_rate_hz: float) -> tuple[float, float, float, float]:
+    """In a fresh process: load the first ``n`` samples of the drive saved at ``path`` and run ``what`` (``smooth``
+    with wheel speed, or ``offlineVQF``); returns (s, peak RSS before the call MB, peak RSS after MB, heading RMSE °
+    or NaN)."""
+    with np.load(path) as z:
+        d = {k: np.ascontiguousarray(z[k][:n]) for k in z.files}
+    before = _peak_rss_mb()
+    start = time.perf_counter()
+    rmse = float("nan")
+    if what == "smooth":
+        settings = FusionSettings(update_rate_hz=update_rate_hz)
+        res = smooth(d["t"], d["gyr"], d["acc"], d["mag"], settings=settings, speed_mps=d["speed"])
+        elapsed = time.perf_counter() - start
+        err = (res.heading_deg - d["heading"] + 180.0) % 360.0 - 180.0
+        rmse = float(np.sqrt(np.mean(err**2)))
+    else:
+        flu = [np.ascontiguousarray(d[k] @ R_FRD_FLU) for k in ("gyr", "acc", "mag")]
+        before = _peak_rss_mb()
+        start = time.perf_counter()
+        offlineVQF(*flu, float(d["t"][1] - d["t"][0]))
+        elapsed = time.perf_counter() - start
+    return elapsed, before, _peak_rss_mb(), rmse
+
+
+def smooth_figures(drive: SimulatedDrive, mag: np.ndarray, update_rate_hz: float) -> None:
+    """``smooth`` and ``offlineVQF`` on the drive, each in a fresh (spawned) process so that its peak RSS is its own;
+    then ``smooth`` on the drive's first hour."""
+    n = drive.t.shape[0]
+    hour = min(n, int(3600 * drive.rate_hz))
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "drive.npz"
+        np.savez(
+            path, t=drive.t, gyr=drive.gyr, acc=drive.acc, mag=mag, speed=drive.speed_mps, heading=drive.heading_deg
+        )
+        jobs = [("smooth", n), ("offlineVQF", n), ("smooth", hour)]
+        ctx = multiprocessing.get_context("spawn")
+        figures = []
+        for what, m in jobs:  # one at a time: the timings do not share the CPU with each other
+            with concurrent.futures.ProcessPoolExecutor(1, mp_context=ctx) as pool:
+                figures.append(pool.submit(_fresh_process_job, what, path, m, update_rate_hz).result())
+    for (what, m), (elapsed, before, peak, rmse) in zip(jobs, figures, strict=True):
+        label = f"{'headingkit smooth (forward + RTS)' if what == 'smooth' else 'vqf.offlineVQF (C++)'}"
+        label += f", {m / drive.rate_hz / 3600:.2f} h"
+        extra = f", heading RMSE {rmse:.2f}° (speed)" if what == "smooth" else ""
+        print(
+            f"{label:40s} {m / elapsed:12,.0f} samples/s   peak RSS {peak:,.0f} MB "
+            f"(process with imports and arrays loaded: {before:,.0f} MB){extra}"
+        )
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--samples", type=int, default=1_000_000)
     parser.add_argument("--update-rate-hz", type=float, default=10.0)
+    parser.add_argument("--only-smooth", action="store_true", help="only the smoother beside offlineVQF")
     args = parser.parse_args()
     rate_hz = 200.0
     settings = FusionSettings(update_rate_hz=args.update_rate_hz)
-    broad_rates(args.samples, settings)
-    print()
+    if not args.only_smooth:
+        broad_rates(args.samples, settings)
+        print()
     drive = simulate("drive", duration_s=(args.samples - 1) / rate_hz, rate_hz=rate_hz, seed=0)
     n = drive.t.shape[0]
     cal = drive.calibration_truth()
@@ -107,6 +169,9 @@ def main() -> None:
         f"simulated drive: {n} samples at {rate_hz:.0f} Hz ({n / rate_hz / 3600:.2f} h), "
         f"updates at {args.update_rate_hz:g} Hz"
     )
+    if args.only_smooth:
+        smooth_figures(drive, mag, args.update_rate_hz)
+        return
 
     start, cpu = time.perf_counter(), time.process_time()
     res = estimate(drive.t, drive.gyr, drive.acc, mag, settings=settings)
@@ -145,6 +210,7 @@ def main() -> None:
     print(f"{'vqf.offlineVQF (C++)':40s} {vq:12,.0f} samples/s")
     print(f"{'bare filterpy predict+update per sample':40s} {bare:12,.0f} samples/s   (timed on {n_bare} samples)")
     print(f"one hour of 200 Hz data: headingkit {720_000 / hk:.1f} s, offlineVQF {720_000 / vq:.2f} s")
+    smooth_figures(drive, mag, args.update_rate_hz)
 
 
 if __name__ == "__main__":

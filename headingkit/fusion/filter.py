@@ -521,10 +521,11 @@ def estimate(
     if hint.shape != (n,):
         raise InputError(f"mag_rejected_hint must have shape (N,) = ({n},), got {hint.shape}")
     speed = None if speed_mps is None else _as_samples("speed_mps", speed_mps, n, None)
-    parts = [
+    parts = (
         filt.process(t_arr[i : i + _BATCH_PIECE], g[i : i + _BATCH_PIECE], a[i : i + _BATCH_PIECE],
                      m[i : i + _BATCH_PIECE], mag_rejected_hint=hint[i : i + _BATCH_PIECE],
                      speed_mps=None if speed is None else speed[i : i + _BATCH_PIECE])
         for i in range(0, max(n, 1), _BATCH_PIECE)
-    ]  # fmt: skip
-    return dataclasses.replace(HeadingResult.concatenate(parts), final_state=filt.state)
+    )  # fmt: skip
+    result = HeadingResult.assemble(n, parts)  # the pieces are processed as they are copied in
+    return dataclasses.replace(result, final_state=filt.state)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Iterable
 from dataclasses import dataclass, fields
 from typing import Any
 
@@ -138,6 +139,24 @@ class HeadingResult:
             return parts[0]
         names = _ARRAY_FIELDS
         return HeadingResult(**{k: np.concatenate([getattr(p, k) for p in parts]) for k in names})
+
+    @staticmethod
+    def assemble(n: int, parts: Iterable[HeadingResult]) -> HeadingResult:
+        """Join consecutive results of ``n`` samples in all, taking the parts one at a time (e.g. from a generator):
+        the output arrays are allocated once, so memory peaks at the result plus one part, not twice the result."""
+        out: dict[str, np.ndarray] = {}
+        filled = 0
+        for part in parts:
+            m = len(part)
+            if not out:
+                first = {k: getattr(part, k) for k in _ARRAY_FIELDS}
+                out = {k: np.empty((n, *v.shape[1:]), v.dtype) for k, v in first.items()}
+            for k, v in out.items():
+                v[filled : filled + m] = getattr(part, k)
+            filled += m
+        if not out or filled != n:
+            raise ValueError(f"assemble: the parts hold {filled} samples, not {n}")
+        return HeadingResult(**out)
 
 
 _ARRAY_FIELDS = tuple(f.name for f in fields(HeadingResult) if f.name != "final_state")

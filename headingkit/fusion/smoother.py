@@ -129,10 +129,9 @@ def smooth(
     Raises:
         InputError: arrays of the wrong shape (as :func:`~headingkit.fusion.filter.estimate`).
     """
-    return forward_and_smoothed(
-        t, gyr, acc, mag, calibration=calibration, settings=settings, mag_rejected_hint=mag_rejected_hint,
-        speed_mps=speed_mps,
-    )[1]  # fmt: skip
+    forward, trace, s = _forward_pass(t, gyr, acc, mag, calibration, settings, mag_rejected_hint, speed_mps)
+    dx, var = backward_pass(trace)
+    return apply_corrections(forward, trace, dx, var, s.declination_rad(), in_place=True)  # forward not returned
 
 
 def forward_and_smoothed(
@@ -147,14 +146,29 @@ def forward_and_smoothed(
     speed_mps: ArrayLike | None = None,
 ) -> tuple[HeadingResult, HeadingResult]:
     """:func:`smooth` that also returns the forward pass it ran (``estimate``'s result): ``(forward, smoothed)``."""
+    forward, trace, s = _forward_pass(t, gyr, acc, mag, calibration, settings, mag_rejected_hint, speed_mps)
+    dx, var = backward_pass(trace)
+    return forward, apply_corrections(forward, trace, dx, var, s.declination_rad())
+
+
+def _forward_pass(
+    t: ArrayLike,
+    gyr: ArrayLike,
+    acc: ArrayLike,
+    mag: ArrayLike,
+    calibration: CalibrationLike | None,
+    settings: FusionSettings | None,
+    mag_rejected_hint: ArrayLike | None,
+    speed_mps: ArrayLike | None,
+) -> tuple[HeadingResult, BlockTrace, FusionSettings]:
+    """``estimate`` with a :class:`BlockTrace` sized for the recording; returns its result, the trace, the settings."""
     s = settings if settings is not None else FusionSettings()
     trace = BlockTrace(capacity=int(_span_s(t) * s.update_rate_hz) + 16)
     forward = estimate(
         t, gyr, acc, mag, calibration=calibration, settings=s, mag_rejected_hint=mag_rejected_hint,
         speed_mps=speed_mps, recorder=trace,
     )  # fmt: skip
-    dx, var = backward_pass(trace)
-    return forward, apply_corrections(forward, trace, dx, var, s.declination_rad())
+    return forward, trace, s
 
 
 def _span_s(t: ArrayLike) -> float:
@@ -167,30 +181,49 @@ def _span_s(t: ArrayLike) -> float:
 
 
 def apply_corrections(
-    forward: HeadingResult, trace: BlockTrace, dx: FloatArray, var: FloatArray, declination_rad: float
+    forward: HeadingResult,
+    trace: BlockTrace,
+    dx: FloatArray,
+    var: FloatArray,
+    declination_rad: float,
+    *,
+    in_place: bool = False,
 ) -> HeadingResult:
-    """The forward samples with their block's smoothed correction (module docstring)."""
+    """The forward samples with their block's smoothed correction (module docstring); ``in_place`` overwrites the
+    forward result's attitude, bias, field direction and variances instead of copying them (saves memory)."""
     # Each update is followed by one sample flagged ``updated``: the samples after it (up to the next) were
     # integrated from its state. Skipped samples hold the outputs of the sample before them, and its block.
     block = np.cumsum(forward.updated) - 1
-    if int(block[-1] if block.size else -1) + 1 != trace.count:
-        raise RuntimeError(f"smoother: {trace.count} updates recorded, {int(block[-1]) + 1} seen in the outputs")
-    on = block >= 0
-    k = block[on]
-    quat = forward.quat.copy()
+    seen = int(block[-1]) + 1 if block.size else 0
+    if seen != trace.count:
+        raise RuntimeError(f"smoother: {trace.count} updates recorded, {seen} seen in the outputs")
+    arrays = {name: getattr(forward, name) for name in FIELDS}
+    if not in_place:
+        arrays |= {name: arrays[name].copy() for name in _CORRECTED}
+    reported = slice(0, ekf.N_REPORTED)
+    d_var = var[:, reported] - np.diagonal(trace.posterior[: trace.count], axis1=1, axis2=2)[:, reported]
+    for start in range(0, block.size, _CHUNK):  # in pieces: the temporaries stay small
+        piece = slice(start, start + _CHUNK)
+        _correct(arrays, piece, block[piece], dx, d_var)
+    result = HeadingResult.from_arrays(arrays, declination_rad)
+    return dataclasses.replace(result, final_state=forward.final_state)
+
+
+_CORRECTED = ("quat", "gyro_bias", "field_direction", "covariance_diag")
+_CHUNK = 65_536
+
+
+def _correct(arrays: dict[str, FloatArray], piece: slice, block: np.ndarray, dx: FloatArray, d_var: FloatArray) -> None:
+    """Samples ``piece`` (of blocks ``block``, −1 before the first update: left as they are), in place:
+    ``q_s = Exp(δθ_s) ⊗ q``, ``b_s = b + δb_s``, ``β_s = β + δβ_s``, variances moved by ``d_var``."""
+    on = np.flatnonzero(block >= 0) + (piece.start or 0)
+    k = block[block >= 0]
+    quat = arrays["quat"]
     q = pi.qmul_v(pi.qexp_v(dx[k, ekf.ATTITUDE]), quat[on])
     norm = np.linalg.norm(q, axis=1)
     quat[on] = q / np.where(q[:, 0] < 0.0, -norm, norm)[:, None]
-    gyro_bias = forward.gyro_bias.copy()
-    gyro_bias[on] += dx[k, ekf.GYRO_BIAS]
-    field_direction = forward.field_direction.copy()
-    field_direction[on] = np.remainder(field_direction[on] + dx[k, ekf.FIELD_DIRECTION] + math.pi, 2 * math.pi)
-    field_direction[on] -= math.pi
-    reported = slice(0, ekf.N_REPORTED)
-    cov = forward.covariance_diag.copy()
-    posterior = trace.posterior[:, np.arange(_DIM), np.arange(_DIM)]
-    cov[on] = np.maximum(cov[on] + var[k, reported] - posterior[k, reported], 0.0)
-    arrays = {f.name: getattr(forward, f.name) for f in dataclasses.fields(forward) if f.name in FIELDS}
-    arrays |= {"quat": quat, "gyro_bias": gyro_bias, "field_direction": field_direction, "covariance_diag": cov}
-    result = HeadingResult.from_arrays(arrays, declination_rad)
-    return dataclasses.replace(result, final_state=forward.final_state)
+    arrays["gyro_bias"][on] += dx[k, ekf.GYRO_BIAS]
+    beta = arrays["field_direction"][on] + dx[k, ekf.FIELD_DIRECTION]
+    arrays["field_direction"][on] = np.remainder(beta + math.pi, 2.0 * math.pi) - math.pi
+    cov = arrays["covariance_diag"]
+    cov[on] = np.maximum(cov[on] + d_var[k], 0.0)
