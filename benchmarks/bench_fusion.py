@@ -97,15 +97,21 @@ def piecewise_rate(
 
 
 def _peak_rss_mb() -> float:
-    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0  # Linux: kB
+    """This process's peak RSS (the kernel's high-water mark VmHWM), MB; ``ru_maxrss`` where there is no /proc (it
+    would carry the parent's peak over into a spawned child on Linux)."""
+    status = Path("/proc/self/status")
+    if status.exists():
+        for line in status.read_text().splitlines():
+            if line.startswith("VmHWM:"):
+                return float(line.split()[1]) / 1024.0
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0  # kB on Linux
 
 
 def _fresh_process_job(what: str, path: Path, n: int, update_rate_hz: float) -> tuple[float, float, float, float]:
-    """In a fresh process: load the first ``n`` samples of the drive saved at ``path`` and run ``what`` (``smooth``
-    with wheel speed, or ``offlineVQF``); returns (s, peak RSS before the call MB, peak RSS after MB, heading RMSE °
-    or NaN)."""
-    with np.load(path) as z:
-        d = {k: np.ascontiguousarray(z[k][:n]) for k in z.files}
+    """In a fresh process: load the first ``n`` samples of the drive saved in the directory ``path`` and run
+    ``what`` (``smooth`` with wheel speed, or ``offlineVQF``); returns (s, peak RSS before the call MB, peak RSS
+    after MB, heading RMSE ° or NaN)."""
+    d = {f.stem: np.array(np.load(f, mmap_mode="r")[:n]) for f in path.glob("*.npy")}  # only n samples read
     before = _peak_rss_mb()
     start = time.perf_counter()
     rmse = float("nan")
@@ -130,10 +136,10 @@ def smooth_figures(drive: SimulatedDrive, mag: np.ndarray, update_rate_hz: float
     n = drive.t.shape[0]
     hour = min(n, int(3600 * drive.rate_hz))
     with tempfile.TemporaryDirectory() as tmp:
-        path = Path(tmp) / "drive.npz"
-        np.savez(
-            path, t=drive.t, gyr=drive.gyr, acc=drive.acc, mag=mag, speed=drive.speed_mps, heading=drive.heading_deg
-        )
+        path = Path(tmp)
+        arrays = {"t": drive.t, "gyr": drive.gyr, "acc": drive.acc, "mag": mag, "speed": drive.speed_mps}
+        for name, values in (arrays | {"heading": drive.heading_deg}).items():
+            np.save(path / f"{name}.npy", values)
         jobs = [("smooth", n), ("offlineVQF", n), ("smooth", hour)]
         ctx = multiprocessing.get_context("spawn")
         figures = []
