@@ -22,6 +22,11 @@ the forward values.
 A span where the field was not trusted has no heading updates; the first trusted update after it corrects the
 heading (``Δ``), and the recursion carries that correction back through the span in proportion to how the heading
 variance grew there: the gyro bridges the span from both ends.
+
+Where an update inflates a variance (a heading re-acquired after ``mag_max_rejection_s``, an inclination refused for
+``acc_chi2_timeout_s``), ``P⁻`` is the variance before the inflation: the smoother then spreads that update's jump
+back as a drift of the heading, not as a step at that update (on BROAD and the simulated scenarios of the tests no
+update inflates ``P``).
 """
 
 from __future__ import annotations
