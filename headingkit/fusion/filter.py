@@ -220,7 +220,8 @@ class HeadingFilter:
     ) -> HeadingSample:
         """Process one sample: time (s), gyro (3,) rad/s, specific force (3,) m/s², field (3,), all body FRD.
 
-        ``force_mag_rejected`` treats this sample's field as disturbed (e.g. during a calibration swap);
+        ``force_mag_rejected``: this sample's field is known to be off (e.g. a stale calibration while online
+        recalibration collects): never trusted as it is, though a fitted sensor-fixed offset may still correct it;
         ``speed_mps`` is the forward speed (wheel speed) if known, see :func:`estimate`.
         """
         arrays = [np.asarray(v, dtype=float) for v in (gyr, acc, mag)]

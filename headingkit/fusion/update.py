@@ -425,10 +425,10 @@ def magnetometer_update(ctx: UpdateContext, prop: Propagation, force_mag_rejecte
     world = measured - mem.delay.value * turn
     norm = float(sums[pi.MAG_NORM]) / n_m
     dip = math.atan2(float(world[2]), math.hypot(float(world[0]), float(world[1])))
-    if force_mag_rejected or float(sums[pi.MAG_HINT]) > 0.0:
-        ctx.trust.learn(mem, _DISTURBED, prop.duration, norm, world)
-        return _MagResult(mag_norm=norm, mag_dip=dip, field_state=FieldState.DISTURBED)
-    decision = ctx.trust.assess(mem, FieldObservation(world, prop.mean_rotation(), norm, prop.duration))
+    # The caller's hint (online recalibration: the calibration is off) forbids trusting the field as it is; a
+    # sensor-fixed offset fitted from the sensor's turning may still correct it.
+    raw_allowed = not (force_mag_rejected or float(sums[pi.MAG_HINT]) > 0.0)
+    decision = ctx.trust.assess(mem, FieldObservation(world, prop.mean_rotation(), norm, prop.duration), raw_allowed)
     used = decision.world is not None and _heading_update(ctx, decision, prop.duration)
     if not used and decision.state != FieldState.DISTURBED:
         decision = _DISTURBED

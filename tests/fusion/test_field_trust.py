@@ -147,3 +147,21 @@ def test_delay_fit_learns_the_lag() -> None:
     for _ in range(100):
         still.learn(np.zeros(3), rng.normal(0.0, 0.5, 3), 0.002, H, 0.05)
     assert still.value == 0.0
+
+
+def test_a_field_known_to_be_off_is_never_trusted_as_it_is() -> None:
+    """``raw_allowed=False`` (online recalibration says the calibration is stale): an agreeing field is not trusted,
+    nothing is adopted or degraded-used, but a sensor-fixed offset fitted from the turning still corrects it."""
+    trust, mem = FieldTrust(SETTINGS), _memory()
+    rot = _rotations(1, yaw_only=True)[0]
+    assert trust.assess(mem, _observation(rot), raw_allowed=False).state == FieldState.DISTURBED
+    mem = _memory()
+    offset = np.array([10.0, -8.0, 4.0])
+    states = []
+    for r in _rotations(80, yaw_only=False):
+        decision = trust.assess(mem, _observation(r, offset=offset), raw_allowed=False)
+        trust.learn(mem, decision, BLOCK_S, 0.0, WORLD)
+        states.append(decision.state)
+    assert states[-1] == FieldState.SENSOR_FIXED and FieldState.TRUSTED not in states
+    mem.rejected_time = 10 * SETTINGS.max_rejection
+    assert trust.assess(mem, _observation(rot, world=1.5 * WORLD), raw_allowed=False).state != FieldState.DEGRADED
