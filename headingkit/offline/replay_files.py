@@ -25,6 +25,7 @@ import os
 import pickle
 import queue
 import signal
+import threading
 import time
 import traceback
 from collections.abc import Iterator, Mapping
@@ -503,11 +504,22 @@ class _InWorker:
         )
         self._process.start()
         self._heard = False
+        # The replies are read by a thread of their own: a worker killed while it writes leaves half a message in
+        # the pipe, and a read of it would block for ever; the thread may block, this process keeps looking.
+        self._inbox: queue.Queue[Any] = queue.Queue()
+        threading.Thread(target=self._read_replies, name="headingkit-replay-replies", daemon=True).start()
+
+    def _read_replies(self) -> None:
+        while True:
+            try:
+                self._inbox.put(self._replies.get())
+            except (EOFError, OSError, ValueError):  # the queue was closed: nothing more will come
+                return
 
     def _reply(self) -> Window | NoMoreWindows | Done:
         while True:
             try:
-                reply = self._replies.get(timeout=_POLL_S)
+                reply = self._inbox.get(timeout=_POLL_S)
                 self._heard = True
                 break
             except queue.Empty:
