@@ -183,6 +183,11 @@ class GnssCourse:
         names = ("t", "course_rad", "speed_mps", "sigma_rad", "valid")
         return cls(*(np.concatenate([getattr(p, n) for p in parts]) for n in names))
 
+    def select(self, mask: ArrayLike) -> GnssCourse:
+        """The fixes where ``mask`` (bool (N,) or indices) selects."""
+        m = np.asarray(mask)
+        return GnssCourse(self.t[m], self.course_rad[m], self.speed_mps[m], self.sigma_rad[m], self.valid[m])
+
     def usable(self) -> GnssCourse:
         """Only the valid fixes."""
         v = self.valid

@@ -201,7 +201,9 @@ class Pipeline:
             persist_path=self.config.calibration_path if self._persist else None,
         )
         # The same object on both sides: run_with_recalibration re-seeds the filter whenever they differ.
-        self._filter = HeadingFilter(self.fusion_settings, calibration=self._recalibrator.calibration)
+        self._filter = HeadingFilter(
+            self.fusion_settings, calibration=self._recalibrator.calibration, gnss_settings=self.config.gnss
+        )
         if self.recorder is not None:
             self.recorder.attach_calibration(self._initial_calibration, max(0, round(t0 * 1e9)))
 

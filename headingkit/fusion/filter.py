@@ -21,8 +21,9 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from headingkit.conventions import STANDARD_GRAVITY, FloatArray, unit_quat_to_matrix
-from headingkit.errors import InputError
+from headingkit.errors import ConfigError, InputError
 from headingkit.fusion import preintegration as pi
+from headingkit.fusion.course import CourseMemory, CourseQueue
 from headingkit.fusion.ekf import DIM_X, N_REPORTED, ErrorStateEKF
 from headingkit.fusion.field_trust import FieldMemory, FieldTrust, TrustSettings
 from headingkit.fusion.result import FIELDS, HeadingResult, HeadingSample
@@ -37,6 +38,7 @@ from headingkit.fusion.update import (
     UpdateContext,
     update_block,
 )
+from headingkit.gnss import GnssCourse, GnssFixes, GnssSettings, course_references
 
 _BATCH_PIECE = 4096  # samples per process() call in estimate(): bounds the preintegration grid's memory
 
@@ -73,6 +75,8 @@ class FilterState:
     last_outcome: BlockOutcome = field(default_factory=lambda: BlockOutcome(True, True, False))
     last_output: dict[str, Any] | None = None  # outputs of the last processed sample (held over NaN samples)
     keep_learned: bool = False  # the next initialisation keeps the biases and β (HeadingFilter.restart_attitude)
+    course_queue: CourseQueue = field(default_factory=CourseQueue)  # GNSS courses waiting for their block
+    course: CourseMemory = field(default_factory=CourseMemory)
 
     @property
     def bias(self) -> FloatArray:
@@ -95,6 +99,8 @@ class FilterState:
             last_outcome=self.last_outcome,
             last_output=None if self.last_output is None else _copy_held(self.last_output),
             keep_learned=self.keep_learned,
+            course_queue=self.course_queue.copy(),
+            course=self.course.copy(),
         )
 
 
@@ -122,6 +128,8 @@ class HeadingFilter:
         state: a :class:`FilterState` to continue from (e.g. ``other.state``).
         recorder: told every update's covariances, transition and correction (the smoother's forward pass; the
             filter's outputs are the same with or without one).
+        gnss_settings: when a GNSS course is a heading reference (the vehicle's ``[gnss]``; defaults if None):
+            the filter applies its ``max_yaw_rate_dps`` with its own bias-corrected rate (``gnss_course``).
     """
 
     def __init__(
@@ -131,9 +139,11 @@ class HeadingFilter:
         calibration: CalibrationLike | None = None,
         state: FilterState | None = None,
         recorder: BlockRecorder | None = None,
+        gnss_settings: GnssSettings | None = None,
     ) -> None:
         self.settings = settings if settings is not None else FusionSettings()
-        self._coef = Coefficients.from_settings(self.settings)
+        self.gnss_settings = gnss_settings if gnss_settings is not None else GnssSettings()
+        self._coef = Coefficients.from_settings(self.settings, self.gnss_settings)
         self._trust = FieldTrust(_trust_settings(self.settings))
         self.declination_rad = self.settings.declination_rad()
         self._earth = self.settings.earth_field()
@@ -217,12 +227,14 @@ class HeadingFilter:
         *,
         force_mag_rejected: bool = False,
         speed_mps: float | None = None,
+        course: GnssCourse | None = None,
     ) -> HeadingSample:
         """Process one sample: time (s), gyro (3,) rad/s, specific force (3,) m/s², field (3,), all body FRD.
 
         ``force_mag_rejected``: this sample's field is known to be off (e.g. a stale calibration while online
         recalibration collects): never trusted as it is, though a fitted sensor-fixed offset may still correct it;
-        ``speed_mps`` is the forward speed (wheel speed) if known, see :func:`estimate`.
+        ``speed_mps`` is the forward speed (wheel speed) if known, see :func:`estimate`; ``course`` GNSS fixes
+        received since the last step (see :meth:`process`).
         """
         arrays = [np.asarray(v, dtype=float) for v in (gyr, acc, mag)]
         for name, arr in zip(("gyr", "acc", "mag"), arrays, strict=True):
@@ -233,6 +245,7 @@ class HeadingFilter:
             *(a[None, :] for a in arrays),
             mag_rejected_hint=np.array([force_mag_rejected]),
             speed_mps=None if speed_mps is None else np.array([float(speed_mps)]),
+            course=course,
         )
         return res.sample(0)
 
@@ -246,8 +259,19 @@ class HeadingFilter:
         *,
         mag_rejected_hint: ArrayLike | None = None,
         speed_mps: ArrayLike | None = None,
+        course: GnssCourse | None = None,
     ) -> HeadingResult:
-        """Process N samples in order (see :func:`estimate` for the arguments) and carry the state on."""
+        """Process N samples in order (see :func:`estimate` for the arguments) and carry the state on.
+
+        ``course``: GNSS fixes (true course, :func:`headingkit.gnss.course_references`) received with these samples,
+        used where ``valid`` (``gnss_course`` must be on); each is applied at the block of the first sample at or
+        after its time, however samples and fixes are split into calls, as long as no fix comes after the call
+        that holds its sample (see :mod:`headingkit.fusion.course`).
+        """
+        if course is not None and len(course):
+            if not self.settings.gnss_course:
+                raise ConfigError("GNSS course given to the heading filter but [fusion] gnss_course is false")
+            self._state.course_queue.add(course, self.declination_rad)
         t_arr = np.asarray(t, dtype=float)
         if t_arr.ndim != 1:
             raise InputError(f"t must have shape (N,), got {t_arr.shape}")
@@ -342,17 +366,19 @@ class HeadingFilter:
         if idx.size != t.shape[0]:
             t, g, a, m, acc_ok, mag_ok, hint = (v[idx] for v in (t, g, a, m, acc_ok, mag_ok, hint))
             speed = None if speed is None else speed[idx]
+        t_run = np.maximum.accumulate(np.concatenate(([st.carry.t_prev], t)))[1:]
         pre, carry = pi.preintegrate(
             t, g, a, m, acc_ok, mag_ok, hint, st.carry,
             rate_hz=c.rate_hz, cap=c.cap, max_gap_s=c.max_gap_s, first_is_init=first_is_init, speed=speed,
         )  # fmt: skip
         self._kf.x = np.zeros(DIM_X)
         self._kf.P = st.covariance.copy()
-        ctx = UpdateContext(self._kf, c, self._trust, st.nav, st.acc, st.magnetic)
+        ctx = UpdateContext(self._kf, c, self._trust, st.nav, st.acc, st.magnetic, st.course)
+        fixes = st.course_queue.attach(t_run, pre, c.max_gap_s)
         # Row 0 is the block that was open before this call: its samples use the state as it was.
         blocks = [_BlockRow.of(st.nav, st.covariance, st.last_outcome, innovations=False)]
         for r in range(pre.row_sums.shape[0] - 1):
-            outcome = update_block(ctx, pre.row_sums[r], pre.row_prefix[r], False, self.recorder)
+            outcome = update_block(ctx, pre.row_sums[r], pre.row_prefix[r], False, self.recorder, fixes[r])
             blocks.append(_BlockRow.of(ctx.nav, self._kf.P, outcome, innovations=True))
             st.last_outcome = outcome
         st.nav = ctx.nav
@@ -403,6 +429,8 @@ class HeadingFilter:
             "mag_innovation": innov[:, 2].copy(),
             "mag_norm": innov[:, 3].copy(),
             "mag_dip": innov[:, 4].copy(),
+            "course_innovation": innov[:, 5].copy(),
+            "course_used": first_in_row & flags[:, 3],
             "field_state": np.array([b.field_state for b in blocks], dtype=np.int8)[r],
             "mag_offset": np.array([b.mag_offset for b in blocks])[r],
             "field_direction": np.array([b.field_direction for b in blocks])[r],
@@ -432,6 +460,7 @@ class HeadingFilter:
 
 _NOT_HELD = frozenset(
     {"t", "skipped", "updated", "time_gap", "acc_innovation", "mag_innovation", "mag_norm", "mag_dip"}
+    | {"course_innovation", "course_used"}
 )
 #: Outputs held over samples that could not be processed (NaN input, before initialisation).
 _HELD = tuple(k for k in FIELDS if k not in _NOT_HELD)
@@ -444,21 +473,24 @@ class _BlockRow:
     quat: FloatArray
     gyro_bias: FloatArray
     variances: FloatArray  # (N_REPORTED,)
-    flags: tuple[bool, bool, bool]  # mag_rejected, acc_rejected, at_rest
-    innovations: tuple[float, float, float, float, float]  # acc x, acc y, mag, |B|, dip
+    flags: tuple[bool, bool, bool, bool]  # mag_rejected, acc_rejected, at_rest, course_used
+    innovations: tuple[float, float, float, float, float, float]  # acc x, acc y, mag, |B|, dip, course
     field_state: int
     mag_offset: tuple[float, float, float]
     field_direction: float
 
     @classmethod
     def of(cls, nav: NavState, covariance: FloatArray, outcome: BlockOutcome, *, innovations: bool) -> _BlockRow:
-        values = (*outcome.acc_innovation, outcome.mag_innovation, outcome.mag_norm, outcome.mag_dip)
+        values = (
+            *outcome.acc_innovation, outcome.mag_innovation, outcome.mag_norm, outcome.mag_dip,
+            outcome.course_innovation,
+        )  # fmt: skip
         return cls(
             nav.quat.copy(),
             nav.gyro_bias.copy(),
             covariance.diagonal()[:N_REPORTED].copy(),
-            (outcome.mag_rejected, outcome.acc_rejected, outcome.at_rest),
-            values if innovations else (math.nan,) * 5,
+            (outcome.mag_rejected, outcome.acc_rejected, outcome.at_rest, outcome.course_used),
+            values if innovations else (math.nan,) * 6,
             int(outcome.field_state),
             outcome.mag_offset,
             nav.field_direction,
@@ -488,6 +520,8 @@ def estimate(
     speed_mps: ArrayLike | None = None,
     state: FilterState | None = None,
     recorder: BlockRecorder | None = None,
+    gnss: GnssFixes | None = None,
+    gnss_settings: GnssSettings | None = None,
 ) -> HeadingResult:
     """Heading over a whole recording (batch); the same numbers as :meth:`HeadingFilter.step` sample by sample.
 
@@ -508,11 +542,20 @@ def estimate(
             ``acc_speed_noise_deg``/``acc_speed_lowpass_s``, and count as rest only below ``rest_speed_mps``.
         state: continue from a :class:`FilterState` (e.g. ``HeadingFilter.state`` of an earlier run).
         recorder: told what every update did (see :class:`HeadingFilter`; used by :func:`~.smoother.smooth`).
+        gnss: GNSS fixes on the same clock (needs ``settings.gnss_course``): each course that is a heading reference
+            (:func:`headingkit.gnss.course_references` with ``gnss_settings``; the yaw-rate test with the filter's
+            bias-corrected rate) is a measurement of the true heading at its time (:mod:`headingkit.fusion.course`).
+        gnss_settings: :class:`headingkit.gnss.GnssSettings` (defaults if None).
 
     Raises:
         InputError: arrays of the wrong shape.
+        ConfigError: ``gnss`` given while ``settings.gnss_course`` is false.
     """
-    filt = HeadingFilter(settings, calibration=calibration, state=state, recorder=recorder)
+    filt = HeadingFilter(settings, calibration=calibration, state=state, recorder=recorder, gnss_settings=gnss_settings)
+    course = None
+    if gnss is not None and len(gnss):
+        fixes = gnss.to_true(filt.declination_rad)
+        course = course_references(fixes, np.full(len(fixes), np.nan), filt.gnss_settings)
     t_arr = np.asarray(t, dtype=float)
     if t_arr.ndim != 1:
         raise InputError(f"t must have shape (N,), got {t_arr.shape}")
@@ -525,7 +568,8 @@ def estimate(
     parts = (
         filt.process(t_arr[i : i + _BATCH_PIECE], g[i : i + _BATCH_PIECE], a[i : i + _BATCH_PIECE],
                      m[i : i + _BATCH_PIECE], mag_rejected_hint=hint[i : i + _BATCH_PIECE],
-                     speed_mps=None if speed is None else speed[i : i + _BATCH_PIECE])
+                     speed_mps=None if speed is None else speed[i : i + _BATCH_PIECE],
+                     course=course if i == 0 else None)
         for i in range(0, max(n, 1), _BATCH_PIECE)
     )  # fmt: skip
     result = HeadingResult.assemble(n, parts)  # the pieces are processed as they are copied in

@@ -30,8 +30,10 @@ FIELDS: dict[str, tuple[tuple[int, ...], float | bool]] = {
     "field_state": ((), 0),
     "mag_offset": ((3,), 0.0),
     "field_direction": ((), math.nan),
+    "course_innovation": ((), math.nan),
+    "course_used": ((), False),
 }
-_BOOL = ("mag_rejected", "acc_rejected", "at_rest", "skipped", "time_gap", "updated")
+_BOOL = ("mag_rejected", "acc_rejected", "at_rest", "skipped", "time_gap", "updated", "course_used")
 
 
 def _euler_deg(q: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
@@ -73,6 +75,10 @@ class HeadingResult:
         mag_offset: (N, 3) body-frame field offset of a sensor-fixed disturbance removed at the last update (zero
             when none): what online recalibration may take over as a hard-iron step, field units.
         field_direction: (N,) estimated local field direction β (east of the reference north), rad.
+        course_innovation: (N,) GNSS course innovation ``course − true heading`` of the last fix evaluated at the
+            update (before it was applied), rad; NaN where no usable fix was evaluated (set only where ``updated``).
+        course_used: (N,) a GNSS course fix was applied at the update of this sample (``gnss_course``; a fix
+            refused by the χ² gate or during a turn is not).
         final_state: the filter state after the last sample (set by ``estimate``).
     """
 
@@ -98,6 +104,8 @@ class HeadingResult:
     field_state: np.ndarray
     mag_offset: FloatArray
     field_direction: FloatArray
+    course_innovation: FloatArray
+    course_used: np.ndarray
     final_state: Any = None
     """The filter state after the last sample (``estimate`` sets it; pass it as ``state=`` to continue)."""
 
@@ -188,3 +196,5 @@ class HeadingSample:
     field_state: int
     mag_offset: FloatArray
     field_direction: float
+    course_innovation: float
+    course_used: bool

@@ -90,6 +90,16 @@ class FusionSettings:
         rest_min_s: rest must last this long before bias is learned, s. Default 1.0.
         rest_speed_mps: with a known forward speed, rest also needs its block mean below this, m/s (a vehicle
             cruising straight on a smooth road looks at rest to the gyro and accelerometer). Default 0.1.
+    GNSS course over ground as a heading measurement (a ground vehicle moves where it points)
+        gnss_course: use the GNSS course as a measurement of the *true* heading wherever it is a heading reference
+            (``[gnss]``: speed, steadiness, σ from speed; and a yaw rate, bias removed by the filter, below
+            ``[gnss] max_yaw_rate_dps``), so the heading stays bounded while the field is disturbed for a long
+            time. Off by default: the course is the heading only for a vehicle that does not slip sideways and
+            whose IMU is mounted straight (a boat's course differs by leeway and current, a mounting yaw error
+            shows as an offset, see docs/fusion.md). Default False.
+        gnss_chi2_gate: χ² (1 dof) gate of the course innovation against ``H P Hᵀ + σ²``. Default 16.
+        gnss_max_rejection_s: after this long of usable courses all refused by the gate the heading itself is the
+            suspect: its variance is widened to the innovation and the course used, s. Default 10.
     Initial uncertainty
         init_tilt_sigma_deg: 1σ of the initial roll/pitch, deg. Default 5.
         init_heading_sigma_deg: 1σ of the initial heading, deg. Default 10.
@@ -140,6 +150,9 @@ class FusionSettings:
     rest_acc_mps2: float = 0.2
     rest_min_s: float = 1.0
     rest_speed_mps: float = 0.1
+    gnss_course: bool = False
+    gnss_chi2_gate: float = 16.0
+    gnss_max_rejection_s: float = 10.0
     init_tilt_sigma_deg: float = 5.0
     init_heading_sigma_deg: float = 10.0
     declination_deg: float | None = None
@@ -188,6 +201,8 @@ class FusionSettings:
             "rest_gyro_scatter_dps": (0.0, 100.0, True),
             "rest_acc_mps2": (0.0, 100.0, True),
             "rest_min_s": (0.0, 3600.0, False),
+            "gnss_chi2_gate": (0.0, math.inf, True),
+            "gnss_max_rejection_s": (0.0, math.inf, False),
             "init_tilt_sigma_deg": (0.0, 180.0, True),
             "init_heading_sigma_deg": (0.0, 180.0, True),
             "altitude_m": (-1000.0, 850_000.0, False),
@@ -199,6 +214,8 @@ class FusionSettings:
             elif f.name in ranges:
                 low, high, low_open = ranges[f.name]
                 check_range("fusion", f.name, value, low, high, low_open=low_open)
+        if not isinstance(self.gnss_course, bool):
+            raise ConfigError(f"fusion.gnss_course (={self.gnss_course!r}) must be true or false")
         if self.declination_deg is not None:
             check_range("fusion", "declination_deg", self.declination_deg, -180.0, 180.0)
         has_lat, has_lon = self.latitude_deg is not None, self.longitude_deg is not None

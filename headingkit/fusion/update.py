@@ -9,7 +9,9 @@
 3. :func:`accelerometer_update` — inclination from the low-passed world-frame specific force, and at rest the gyro
    bias (the mean rate is the bias);
 4. :func:`magnetometer_update` — the heading from the field, as far as :mod:`headingkit.fusion.field_trust` trusts it;
-5. :func:`inject` — the error state into the nominal state, ``x`` back to zero.
+5. :func:`~headingkit.fusion.course.course_update` — the true heading from the GNSS course fixes of the block
+   (``gnss_course``; :mod:`headingkit.fusion.course`);
+6. :func:`inject` — the error state into the nominal state, ``x`` back to zero.
 
 Measurements are block means of vectors rotated sample by sample into the world frame (so they stay valid while the
 vehicle turns). With ``f`` the mean specific force and ``w`` the mean field in the estimated (magnetic) NED frame:
@@ -29,7 +31,7 @@ pitch and the accelerometer bias untouched, so a disturbed field can never tilt 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Protocol
 
 import numpy as np
@@ -44,9 +46,11 @@ from headingkit.conventions import (
 )
 from headingkit.fusion import ekf
 from headingkit.fusion import preintegration as pi
+from headingkit.fusion.course import CourseFix, CourseGate, CourseMemory, course_update
 from headingkit.fusion.ekf import ErrorStateEKF
 from headingkit.fusion.field_trust import FieldDecision, FieldMemory, FieldObservation, FieldState, FieldTrust
 from headingkit.fusion.settings import FusionSettings
+from headingkit.gnss import GnssSettings
 
 _H_ACC = np.zeros((2, ekf.DIM_X))
 _H_ACC[0, 0] = _H_ACC[1, 1] = 1.0
@@ -86,10 +90,13 @@ class Coefficients:
     rest_acc: float  # m/s²
     rest_min: float  # s
     rest_speed: float  # m/s
+    course: CourseGate  # the GNSS course update's gate
 
     @classmethod
-    def from_settings(cls, s: FusionSettings) -> Coefficients:
+    def from_settings(cls, s: FusionSettings, gnss: GnssSettings | None = None) -> Coefficients:
+        """The coefficients of ``s``; ``gnss`` (defaults if None) gives the yaw-rate limit of the course update."""
         r = math.radians
+        g = gnss if gnss is not None else GnssSettings()
         return cls(
             rate_hz=s.update_rate_hz,
             cap=s.max_block_samples,
@@ -119,6 +126,7 @@ class Coefficients:
             rest_acc=s.rest_acc_mps2,
             rest_min=s.rest_min_s,
             rest_speed=s.rest_speed_mps,
+            course=CourseGate(s.gnss_chi2_gate, s.gnss_max_rejection_s, r(g.max_yaw_rate_dps)),
         )
 
 
@@ -172,6 +180,8 @@ class BlockOutcome:
     mag_dip: float = math.nan  # rad
     field_state: FieldState = FieldState.UNAVAILABLE
     mag_offset: tuple[float, float, float] = (0.0, 0.0, 0.0)  # body offset of a sensor-fixed disturbance
+    course_innovation: float = math.nan  # rad, the last GNSS course evaluated (NaN if none)
+    course_used: bool = False  # a GNSS course was applied
 
 
 @dataclass(frozen=True, slots=True)
@@ -201,6 +211,7 @@ class UpdateContext:
     nav: NavState
     acc: AccMemory
     magnetic: FieldMemory
+    course: CourseMemory = field(default_factory=CourseMemory)
 
 
 class BlockRecorder(Protocol):
@@ -217,17 +228,20 @@ def update_block(
     prefix: FloatArray,
     force_mag_rejected: bool,
     recorder: BlockRecorder | None = None,
+    course: list[CourseFix] | None = None,
 ) -> BlockOutcome:
     """Finish one block (module docstring); ``ctx.nav``, its memories and ``ctx.kf.P`` are updated in place.
 
     A ``recorder`` is told the block's prior and posterior covariance, transition and injected correction; it
-    changes nothing, so the filter's numbers are the same with or without one.
+    changes nothing, so the filter's numbers are the same with or without one. ``course``: the block's GNSS course
+    fixes (:mod:`headingkit.fusion.course`), or None.
     """
     prop = propagate(ctx.kf, ctx.coef, ctx.nav, sums, prefix)
     prior = ctx.kf.P.copy() if recorder is not None else None
     at_rest = detect_rest(ctx, prop)
     acc_rejected, acc_innovation = accelerometer_update(ctx, prop, at_rest)
     mag = magnetometer_update(ctx, prop, force_mag_rejected)
+    gnss = course_update(ctx.kf, ctx.nav, prop, course or [], ctx.course, ctx.coef.course)
     correction = ctx.kf.x.copy()
     inject(ctx, prop.q_end)
     if recorder is not None and prior is not None:
@@ -242,6 +256,8 @@ def update_block(
         mag_dip=mag.mag_dip,
         field_state=mag.field_state,
         mag_offset=mag.mag_offset,
+        course_innovation=gnss.innovation,
+        course_used=gnss.used,
     )
 
 

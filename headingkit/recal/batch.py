@@ -118,7 +118,8 @@ def run_with_recalibration(
             just before the recalibrator sees sample k — its state is then exactly the live state after sample
             k − 1 (e.g. to record the monitor's statistics at whole seconds without splitting the run).
         gnss: GNSS fixes (true course) at or before the last sample, or None: each usable course reaches the
-            recalibrator at the first sample at or after its time (:class:`headingkit.recal.course.CourseFeed`).
+            recalibrator at the first sample at or after its time (:class:`headingkit.recal.course.CourseFeed`),
+            and, with ``[fusion] gnss_course``, the EKF as a heading measurement (:mod:`headingkit.fusion.course`).
         gnss_settings: when a course is a heading reference (:class:`headingkit.gnss.GnssSettings`).
         declination_rad: true − magnetic north, rad (the EKF's attitude is magnetic).
         previous_fix: ``(t, course_rad)`` of the last fix before ``gnss`` (continuing a stream), or None.
@@ -131,7 +132,7 @@ def run_with_recalibration(
     recal = recalibrator or Recalibrator(
         calibration, settings, earth_field=earth_field, persist_path=persist_path, fitter=fitter
     )
-    filt = heading_filter or HeadingFilter(fusion_settings, calibration=recal.calibration)
+    filt = heading_filter or HeadingFilter(fusion_settings, calibration=recal.calibration, gnss_settings=gnss_settings)
     if filt.calibration is not recal.calibration:
         filt.set_calibration(recal.calibration)
     state_code = np.zeros(n, dtype=np.int8)
@@ -144,6 +145,9 @@ def run_with_recalibration(
     feed = None
     if gnss is not None and len(gnss):
         feed = CourseFeed(gnss, t_arr, g[:, 2], gnss_settings or GnssSettings(), declination_rad, previous_fix)
+    # [fusion] gnss_course: the EKF gets every fix with its speed/steadiness/σ verdict on each call (it ignores
+    # repeats and applies the yaw-rate test with its own bias-corrected rate).
+    ekf_course = feed.first if feed is not None and filt.settings.gnss_course else None
     pending_marks = [int(k) for k in marks if 0 <= int(k) < n]
     mark_i = 0
     i = 0
@@ -152,8 +156,9 @@ def run_with_recalibration(
         snapshot = filt.state
         hint = np.full(j - i, force)
         res = filt.process(
-            t_arr[i:j], g[i:j], a[i:j], m[i:j], mag_rejected_hint=hint, speed_mps=None if v is None else v[i:j]
-        )
+            t_arr[i:j], g[i:j], a[i:j], m[i:j], mag_rejected_hint=hint, speed_mps=None if v is None else v[i:j],
+            course=ekf_course,
+        )  # fmt: skip
         stop = j
         new_cal: CalibrationLike | None = None
         new_force = force
@@ -198,7 +203,7 @@ def run_with_recalibration(
             filt.state = snapshot
             res = filt.process(
                 t_arr[i:stop], g[i:stop], a[i:stop], m[i:stop],
-                mag_rejected_hint=hint[: stop - i], speed_mps=None if v is None else v[i:stop],
+                mag_rejected_hint=hint[: stop - i], speed_mps=None if v is None else v[i:stop], course=ekf_course,
             )  # fmt: skip
         pieces.append(res)
         if new_cal is not None:

@@ -7,7 +7,8 @@ import dataclasses
 import numpy as np
 
 from headingkit.fusion import FusionSettings, HeadingFilter, HeadingResult, estimate
-from headingkit.simulation import SimulatedDrive
+from headingkit.gnss import GnssFixes, course_references
+from headingkit.simulation import SimulatedDrive, simulate
 
 _COMPARED = (
     "quat",
@@ -108,3 +109,35 @@ def test_calibration_swap_between_samples_with_forced_rejection(short_drive: Sim
     assert len(out) == 2000
     # After the swap to the true calibration the heading converges (last 10 s within 3°, the drive's own level).
     assert np.abs(err[-2000:]).max() < 3.0
+
+
+def test_step_by_step_equals_batch_with_gnss_course() -> None:
+    """The GNSS course update (fixes queued, attached to their sample, applied at its block) is split-invariant:
+    fixes handed over early, one step at a time, equal the batch; a split run given all fixes twice equals one run
+    (repeats are ignored)."""
+    drive = simulate("drive", duration_s=30.0, seed=3, gnss_rate_hz=5.0)
+    t, g, a, m = _messy(drive)
+    gnss = drive.gnss
+    assert gnss is not None
+    fixes = GnssFixes(gnss.t + 0.0123, np.radians(gnss.course_deg), gnss.speed_mps)  # between samples
+    fixes = fixes.select(fixes.t < t[-1])
+    settings = FusionSettings(declination_deg=3.0, gnss_course=True)
+    cal = drive.calibration_truth()
+    n = 4000
+    batch = estimate(t[:n], g[:n], a[:n], m[:n], calibration=cal, settings=settings, gnss=fixes)
+    assert batch.course_used.sum() > 20
+    course = course_references(fixes.to_true(0.0), np.full(len(fixes), np.nan))
+    due = np.searchsorted(t[:n], fixes.t) - 7  # each fix passed 7 samples before the one it belongs to
+    live = HeadingFilter(settings, calibration=cal)
+    samples = [live.step(t[i], g[i], a[i], m[i], course=course.select(due == i)) for i in range(n)]
+    for name in (*_COMPARED, *_FLAGS, "course_used", "course_innovation"):
+        stepped = np.array([getattr(s, name) for s in samples])
+        np.testing.assert_array_equal(stepped, getattr(batch, name), err_msg=name)
+    whole = estimate(t, g, a, m, calibration=cal, settings=settings, gnss=fixes)
+    for cut in (2501, 4097):
+        first = estimate(t[:cut], g[:cut], a[:cut], m[:cut], calibration=cal, settings=settings, gnss=fixes)
+        second = estimate(t[cut:], g[cut:], a[cut:], m[cut:], calibration=cal, settings=settings, gnss=fixes,
+                          state=first.final_state)  # fmt: skip
+        _assert_same(whole, first, slice(None, cut))
+        _assert_same(whole, second, slice(cut, None))
+        np.testing.assert_array_equal(whole.course_used, np.concatenate([first.course_used, second.course_used]))
