@@ -11,6 +11,7 @@ import pytest
 
 from headingkit.config import load_config
 from headingkit.conventions import matrix_from_euler_deg
+from headingkit.gnss import GnssFixes
 from headingkit.pipeline import Pipeline
 from headingkit.recording import get_topic
 from headingkit.simulation import simulate
@@ -106,3 +107,31 @@ def test_mounting_rotation_is_applied_before_every_stage(vehicle: Any, drive: An
     plain = Pipeline(vehicle, cal, persist=False).process(EPOCH + drive.t, drive.gyr, drive.acc, drive.mag)
     rotated = Pipeline(config, cal, persist=False).process(EPOCH + mounted.t, mounted.gyr, mounted.acc, mounted.mag)
     assert np.allclose(rotated.heading.heading_deg, plain.heading.heading_deg, atol=1e-6)
+
+
+def test_gnss_course_in_the_ekf_whatever_the_blocks(vehicle: Any) -> None:
+    """[fusion] gnss_course: the pipeline hands each block's fixes to the EKF; block boundaries (fixes split with
+    them, some arriving a block early) change no number."""
+    config = dataclasses.replace(vehicle, fusion=dataclasses.replace(vehicle.fusion, gnss_course=True))
+    sim = simulate("drive", duration_s=40.0, seed=4, errors_seed=0, gnss_rate_hz=5.0)
+    assert sim.gnss is not None
+    fixes = GnssFixes(EPOCH + sim.gnss.t, np.radians(sim.gnss.course_deg), sim.gnss.speed_mps)
+    t = EPOCH + sim.t
+
+    def run(cuts: list[int]) -> np.ndarray:
+        pipe = Pipeline(config, load_vehicle_calibration(config), persist=False)
+        out = []
+        for i, j in zip([0, *cuts], [*cuts, len(t)], strict=True):
+            block = fixes.between(-np.inf if i == 0 else t[i - 1], t[j - 1] + 0.3)  # some fixes ahead of time
+            block = block.select(block.t > (t[i - 1] + 0.3 if i else -np.inf))
+            out.append(pipe.process(t[i:j], sim.gyr[i:j], sim.acc[i:j], sim.mag[i:j], gnss=block).heading)
+        return np.concatenate([np.column_stack([h.heading_deg, h.course_used]) for h in out])
+
+    whole = run([])
+    rng = np.random.default_rng(5)
+    pieces = run(sorted(rng.choice(np.arange(1, len(t)), size=60, replace=False).tolist()))
+    np.testing.assert_array_equal(pieces, whole)
+    assert whole[:, 1].sum() > 20  # fixes were applied
+    plain = Pipeline(vehicle, load_vehicle_calibration(vehicle), persist=False)
+    off = plain.process(t, sim.gyr, sim.acc, sim.mag, gnss=fixes).heading
+    assert not off.course_used.any() and not np.array_equal(off.heading_deg, whole[:, 0])
