@@ -126,9 +126,10 @@ class CourseMemory:
     """What the course update remembers between blocks."""
 
     refused_since: float = math.nan  # time of the first usable course of the current run of refusals, s
+    refused_last: float = math.nan  # time of its latest refusal, s
 
     def copy(self) -> CourseMemory:
-        return CourseMemory(self.refused_since)
+        return CourseMemory(self.refused_since, self.refused_last)
 
 
 @dataclass(frozen=True, slots=True)
@@ -173,12 +174,14 @@ def course_update(
         s = float(kf.innovation_covariance(h[None, :], np.array([[variance]]))[0, 0])
         innovation = y
         if y * y > gate.chi2 * s:
-            if math.isnan(mem.refused_since):
+            # a run of refusals: no fix used in between, none more than max_rejection_s after the previous one
+            if math.isnan(mem.refused_since) or fix.t - mem.refused_last > gate.max_rejection_s:
                 mem.refused_since = fix.t
+            mem.refused_last = fix.t
             if fix.t - mem.refused_since < gate.max_rejection_s:
                 continue
             kf.inflate(2, y * y)  # refused for long: the heading is the suspect, re-acquire it from the course
-        mem.refused_since = math.nan
+        mem.refused_since = mem.refused_last = math.nan
         kf.update_constrained(np.array([y]), h[None, :], np.array([[variance]]), ekf.FREEZE_TILT)
         used = True
     return CourseOutcome(innovation, used)

@@ -156,3 +156,26 @@ def test_recalibration_run_uses_the_course_whatever_the_chunking(long_disturbanc
     assert a.heading.course_used.sum() > 100
     during = (drive.t[:n] >= DISTURBANCE_START_S) & (drive.t[:n] < drive.t[n - 1])
     assert _rms(_error_deg(a.heading, drive)[during]) <= 1.0
+
+
+def test_a_wrong_heading_is_reacquired_from_the_course() -> None:
+    """A calibration 0.15 H off in hard iron starts the heading ~20° wrong: the χ² gate refuses the courses at first,
+    and after ``gnss_max_rejection_s`` of refusals the heading is the suspect and taken from the course."""
+    drive = simulate("drive", duration_s=120.0, seed=1, gnss_rate_hz=5.0)
+    truth = drive.calibration_truth()
+    wrong = dataclasses.replace(truth, hard_iron=truth.hard_iron + np.array([0.15 * truth.field_strength, 0.0, 0.0]))
+    late = drive.t >= 30.0
+    runs = {}
+    for max_rejection in (10.0, 1e9):
+        settings = _settings(drive, gnss_course=True, gnss_max_rejection_s=max_rejection)
+        res = estimate(drive.t, drive.gyr, drive.acc, drive.mag, calibration=wrong, settings=settings,
+                       gnss=_fixes(drive))  # fmt: skip
+        runs[max_rejection] = res, _error_deg(res, drive)
+    res, err = runs[10.0]
+    first_evaluated = drive.t[np.flatnonzero(np.isfinite(res.course_innovation))[0]]
+    first_used = drive.t[np.flatnonzero(res.course_used)[0]]
+    assert np.abs(err[drive.t < 10.0]).min() > 10.0  # the wrong start (measured ~20°)
+    assert 9.5 <= first_used - first_evaluated < 12.0  # refused for 10 s of usable courses, then re-acquired
+    assert _rms(err[late]) < 0.5  # measured 0.12°
+    # Without re-acquisition the magnetometer alone has to find its way (measured 16° RMS from 30 to 60 s).
+    assert _rms(runs[1e9][1][late & (drive.t < 60.0)]) > 5.0
