@@ -20,7 +20,14 @@ from typing import Any, Protocol
 import numpy as np
 from numpy.typing import ArrayLike
 
-from headingkit.conventions import STANDARD_GRAVITY, FloatArray, unit_quat_to_matrix
+from headingkit.conventions import (
+    STANDARD_GRAVITY,
+    FloatArray,
+    quat_from_rotvec,
+    quat_multiply,
+    quat_normalize,
+    unit_quat_to_matrix,
+)
 from headingkit.errors import ConfigError, InputError
 from headingkit.fusion import preintegration as pi
 from headingkit.fusion.course import CourseMemory, CourseQueue
@@ -401,9 +408,7 @@ class HeadingFilter:
         g_k = g_k + rot_s[:, :, 1, None] * a_k[:, None, 1, :]
         g_k = g_k + rot_s[:, :, 2, None] * a_k[:, None, 2, :]
         delta = -pi.matvec_v(g_k, bias)
-        qk = pi.qmul_v(pi.qexp_v(delta), pi.qmul_v(quat_s, pre.prefix))
-        qn = np.sqrt(qk[:, 0] * qk[:, 0] + qk[:, 1] * qk[:, 1] + qk[:, 2] * qk[:, 2] + qk[:, 3] * qk[:, 3])
-        qk /= np.where(qk[:, 0] < 0.0, -qn, qn)[:, None]
+        qk = quat_normalize(quat_multiply(quat_from_rotvec(delta), quat_multiply(quat_s, pre.prefix)))
         tau, gap = pre.cumsum[:, pi.DT], pre.cumsum[:, pi.GAP]
         grow_att = c.gyro_var * tau + c.scale_var * pre.cumsum[:, pi.W2DT] + c.gap_var_rate * gap * gap
         cov = np.array([b.variances for b in blocks])[r]

@@ -38,21 +38,6 @@ N_FEATURES = 49
 IDENTITY = np.array([1.0, 0.0, 0.0, 0.0])
 
 
-def qmul_v(p: FloatArray, q: FloatArray) -> FloatArray:
-    """Elementwise Hamilton product ``p ⊗ q`` of (..., 4) arrays (w-first)."""
-    return quat_multiply(p, q)
-
-
-def qexp_v(v: FloatArray) -> FloatArray:
-    """Quaternions (n, 4) of rotation vectors (n, 3), rad (series near zero)."""
-    return quat_from_rotvec(v)
-
-
-def rotmat_v(q: FloatArray) -> FloatArray:
-    """Rotation matrices (n, 3, 3) of unit quaternions (n, 4), body → world."""
-    return unit_quat_to_matrix(q)
-
-
 def matvec_v(r: FloatArray, v: FloatArray) -> FloatArray:
     """``r_k @ v_k`` for (n, 3, 3) and (n, 3), summed in a fixed order (the same numbers for any n)."""
     return np.stack([r[:, i, 0] * v[:, 0] + r[:, i, 1] * v[:, 1] + r[:, i, 2] * v[:, 2] for i in range(3)], axis=1)
@@ -168,9 +153,9 @@ def preintegrate(
     width = int(pos.max()) + 1 if n else 1
 
     # Prefix quaternions, chained strictly in sample order.
-    increments = qexp_v(gyr * dt_used[:, None])
+    increments = quat_from_rotvec(gyr * dt_used[:, None])
     prefix, row_prefix = chain_prefixes(increments, row, pos, n_rows, width, carry.prefix)
-    r = rotmat_v(prefix)
+    r = unit_quat_to_matrix(prefix)
 
     x = np.zeros((n, N_FEATURES))
     acc_all, mag_all = acc_ok.all(), mag_ok.all()

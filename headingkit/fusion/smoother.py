@@ -37,9 +37,8 @@ import math
 import numpy as np
 from numpy.typing import ArrayLike
 
-from headingkit.conventions import FloatArray
+from headingkit.conventions import FloatArray, quat_from_rotvec, quat_multiply, quat_normalize
 from headingkit.fusion import ekf
-from headingkit.fusion import preintegration as pi
 from headingkit.fusion.filter import CalibrationLike, estimate
 from headingkit.fusion.result import FIELDS, HeadingResult
 from headingkit.fusion.settings import FusionSettings
@@ -224,9 +223,7 @@ def _correct(arrays: dict[str, FloatArray], piece: slice, block: np.ndarray, dx:
     on = np.flatnonzero(block >= 0) + (piece.start or 0)
     k = block[block >= 0]
     quat = arrays["quat"]
-    q = pi.qmul_v(pi.qexp_v(dx[k, ekf.ATTITUDE]), quat[on])
-    norm = np.linalg.norm(q, axis=1)
-    quat[on] = q / np.where(q[:, 0] < 0.0, -norm, norm)[:, None]
+    quat[on] = quat_normalize(quat_multiply(quat_from_rotvec(dx[k, ekf.ATTITUDE]), quat[on]))
     arrays["gyro_bias"][on] += dx[k, ekf.GYRO_BIAS]
     beta = arrays["field_direction"][on] + dx[k, ekf.FIELD_DIRECTION]
     arrays["field_direction"][on] = np.remainder(beta + math.pi, 2.0 * math.pi) - math.pi

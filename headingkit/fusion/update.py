@@ -42,13 +42,21 @@ from headingkit.conventions import (
     field_ned,
     quat_from_rotvec,
     quat_multiply,
+    quat_normalize,
     unit_quat_to_matrix,
 )
 from headingkit.fusion import ekf
 from headingkit.fusion import preintegration as pi
 from headingkit.fusion.course import CourseFix, CourseGate, CourseMemory, course_update
 from headingkit.fusion.ekf import ErrorStateEKF
-from headingkit.fusion.field_trust import FieldDecision, FieldMemory, FieldObservation, FieldState, FieldTrust
+from headingkit.fusion.field_trust import (
+    FieldDecision,
+    FieldMemory,
+    FieldObservation,
+    FieldState,
+    FieldTrust,
+    dip_of,
+)
 from headingkit.fusion.settings import FusionSettings
 from headingkit.gnss import GnssSettings
 
@@ -266,7 +274,7 @@ def propagate(kf: ErrorStateEKF, c: Coefficients, nav: NavState, sums: FloatArra
     rotation = unit_quat_to_matrix(nav.quat)
     g_mat = rotation @ sums[pi.A_MAT].reshape(3, 3)
     q_end = quat_multiply(quat_from_rotvec(-(g_mat @ nav.gyro_bias)), quat_multiply(nav.quat, prefix))
-    q_end = _unit(q_end)
+    q_end = quat_normalize(q_end)
     duration, gap = float(sums[pi.DT]), float(sums[pi.GAP])
     elapsed = duration + gap
     decay = math.exp(-elapsed / c.direction_tau)
@@ -440,7 +448,7 @@ def magnetometer_update(ctx: UpdateContext, prop: Propagation, force_mag_rejecte
     measured = prop.rotation @ (sums[pi.MAG_LOCAL] / n_m)
     world = measured - mem.delay.value * turn
     norm = float(sums[pi.MAG_NORM]) / n_m
-    dip = math.atan2(float(world[2]), math.hypot(float(world[0]), float(world[1])))
+    dip = dip_of(world)
     # The caller's hint (online recalibration: the calibration is off) forbids trusting the field as it is; a
     # sensor-fixed offset fitted from the sensor's turning may still correct it.
     raw_allowed = not (force_mag_rejected or float(sums[pi.MAG_HINT]) > 0.0)
@@ -508,7 +516,7 @@ def inject(ctx: UpdateContext, q_end: FloatArray) -> None:
     x = kf.x
     d_theta = x[ekf.ATTITUDE].copy()
     d_acc_bias = x[ekf.ACC_BIAS].copy()
-    nav.quat = _unit(quat_multiply(quat_from_rotvec(d_theta), q_end))
+    nav.quat = quat_normalize(quat_multiply(quat_from_rotvec(d_theta), q_end))
     nav.gyro_bias = nav.gyro_bias + x[ekf.GYRO_BIAS]
     nav.acc_bias = nav.acc_bias + d_acc_bias
     nav.field_direction = math.remainder(nav.field_direction + float(x[ekf.FIELD_DIRECTION]), 2.0 * math.pi)
@@ -518,9 +526,3 @@ def inject(ctx: UpdateContext, q_end: FloatArray) -> None:
         mem.jacobian = correction @ mem.jacobian
     kf.x = np.zeros_like(kf.x)
     kf.symmetrise()
-
-
-def _unit(q: FloatArray) -> FloatArray:
-    """Unit quaternion with w ≥ 0 (elementwise sums: the same numbers as the per-sample path)."""
-    n = math.sqrt(float(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3]))
-    return q / (-n if q[0] < 0.0 else n)
